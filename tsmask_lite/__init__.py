@@ -1,0 +1,20 @@
+"""tsmask_lite: the library behind the TS-Mask VLA course.
+
+Modules, bottom of the import graph first: ``tokenizer`` (uniform action tokens), ``masking``
+(1D and 2D temporal-spatial masks), then ``viz`` (shared plots) and ``exercises`` (check
+functions); ``runtime`` holds the notebooks' setup (rendering back-end, fast mode, seeds).
+"""
+
+__version__ = "0.1.0"
+
+# The notebooks in order: (file stem, what it teaches). Notebook 00 draws this as the course map.
+COURSE_MAP = [
+    ("00_welcome", "set-up check, the big picture"),
+    ("01_action_tokenizer", "uniform action tokens"),
+    ("02_masking_1d_vs_2d", "1D vs 2D masking"),
+    ("03_bridge_attention", "VLM + Bridge Attention"),
+    ("04_remask_inference", "ReMask decoding, losses"),
+    ("05_dm_control_tasks", "LIBERO-mini tasks, viewer"),
+    ("06_train_policy", "train the policy"),
+    ("07_evaluate_and_view", "evaluate, 3D rollouts"),
+]

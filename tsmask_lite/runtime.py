@@ -1,0 +1,71 @@
+"""Run-time settings shared by the notebooks and the command lines.
+
+Three things every notebook's setup cell needs, in one place:
+
+* ``configure_rendering()`` picks MuJoCo's OpenGL back-end for the operating system
+  (``MUJOCO_GL``) before mujoco or dm_control is first imported;
+* ``fast_mode()`` reads the course's fast-mode switch, the ``TSMASK_FAST`` environment variable
+  that CI sets: under it epochs, episodes and data shrink, nothing is skipped;
+* ``seed_everything(seed)`` seeds Python, NumPy and torch.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import random
+import sys
+
+import numpy as np
+import torch
+
+FAST_MODE_ENV = "TSMASK_FAST"
+
+# MuJoCo's OpenGL back-end per operating system: EGL renders offscreen on Linux without a display,
+# macOS renders through GLFW (CGL underneath), Windows through WGL via GLFW.
+_DEFAULT_MUJOCO_GL = {"Linux": "egl", "Darwin": "glfw", "Windows": "glfw"}
+
+
+def default_mujoco_gl(system: str | None = None) -> str:
+    """The ``MUJOCO_GL`` value the course uses on ``system`` (default: this machine's)."""
+    system = platform.system() if system is None else system
+    try:
+        return _DEFAULT_MUJOCO_GL[system]
+    except KeyError:
+        raise ValueError(
+            f"no default MUJOCO_GL for operating system {system!r}; "
+            f"set MUJOCO_GL yourself (one of egl, osmesa, glfw)"
+        ) from None
+
+
+def configure_rendering() -> str:
+    """Set ``MUJOCO_GL`` for this OS unless the user already set it; return the value in use.
+
+    Must run before mujoco is imported: mujoco reads the variable once, at import.
+    """
+    if "mujoco" in sys.modules and "MUJOCO_GL" not in os.environ:
+        raise RuntimeError(
+            "mujoco was imported before MUJOCO_GL was set; call configure_rendering() first "
+            "(restart the kernel and run the setup cell before anything else)"
+        )
+    return os.environ.setdefault("MUJOCO_GL", default_mujoco_gl())
+
+
+def fast_mode() -> bool:
+    """True when the fast-mode variable ``TSMASK_FAST`` is set to 1/true/yes (CI sets it)."""
+    value = os.environ.get(FAST_MODE_ENV, "").strip().lower()
+    if value in ("", "0", "false", "no"):
+        return False
+    if value in ("1", "true", "yes"):
+        return True
+    raise ValueError(f"{FAST_MODE_ENV}={value!r}: expected 1/true/yes or 0/false/no")
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    """Seed Python, NumPy and torch; return a ``torch.Generator`` seeded with ``seed``."""
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+    return torch.Generator().manual_seed(seed)

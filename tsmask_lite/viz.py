@@ -1,0 +1,183 @@
+"""Plotting helpers the notebooks share: token grids, rows of grids, curves, diagrams.
+
+Colours are the Okabe-Ito palette, which stays distinguishable under the common colour-vision
+deficiencies. Grids put time (the T frames of a chunk) on the x-axis and the D action dimensions
+on the y-axis, as in the paper's Fig. "Temporal-Spatial 2D Token Masking".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from matplotlib.axes import Axes
+from matplotlib.colors import ListedColormap
+from matplotlib.figure import Figure
+from matplotlib.patches import FancyArrowPatch, FancyBboxPatch, Patch
+
+OKABE_ITO = {
+    "black": "#000000", "orange": "#E69F00", "sky": "#56B4E9", "green": "#009E73",
+    "yellow": "#F0E442", "blue": "#0072B2", "vermillion": "#D55E00", "purple": "#CC79A7",
+    "grey": "#DDDDDD",
+}
+CYCLE = [OKABE_ITO[k] for k in ("blue", "orange", "green", "vermillion", "purple", "sky", "yellow", "black")]
+
+# Cell categories of a token grid and their colours.
+_KEPT, _MASKED, _TEMPORAL = 0, 1, 2
+_GRID_CMAP = ListedColormap([OKABE_ITO["grey"], OKABE_ITO["orange"], OKABE_ITO["blue"]])
+
+
+def _to_numpy(x: np.ndarray | torch.Tensor) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def plot_token_grid(mask: np.ndarray | torch.Tensor, ax: Axes | None = None,
+                    tokens: np.ndarray | torch.Tensor | None = None,
+                    temporal: np.ndarray | torch.Tensor | None = None,
+                    title: str | None = None, legend: bool = True) -> Axes:
+    """Draw one (T, D) action-token grid: kept cells grey, masked cells orange.
+
+    ``temporal`` (T, D) marks cells masked by the temporal stage, drawn blue, so the two stages of
+    the paper's 2D mask are told apart; ``tokens`` (T, D) writes each kept cell's token id.
+    """
+    m = _to_numpy(mask).astype(bool)
+    if m.ndim != 2:
+        raise ValueError(f"mask must have shape (T, D), got {m.shape}")
+    T, D = m.shape
+    cats = np.where(m, _MASKED, _KEPT)
+    if temporal is not None:
+        tm = _to_numpy(temporal).astype(bool)
+        if tm.shape != m.shape:
+            raise ValueError(f"temporal must have the mask's shape {m.shape}, got {tm.shape}")
+        cats = np.where(tm, _TEMPORAL, cats)
+    ax = ax if ax is not None else plt.subplots(figsize=(0.45 * T + 1.2, 0.45 * D + 0.9))[1]
+    ax.imshow(cats.T, cmap=_GRID_CMAP, vmin=0, vmax=2, origin="lower", aspect="equal")
+    ax.set_xticks(np.arange(T))
+    ax.set_yticks(np.arange(D))
+    ax.set_xticks(np.arange(-0.5, T), minor=True)
+    ax.set_yticks(np.arange(-0.5, D), minor=True)
+    ax.grid(which="minor", color="white", linewidth=1.5)
+    ax.tick_params(which="minor", length=0)
+    ax.set_xlabel("time step t")
+    ax.set_ylabel("action dimension d")
+    if tokens is not None:
+        tk = _to_numpy(tokens)
+        if tk.shape != m.shape:
+            raise ValueError(f"tokens must have the mask's shape {m.shape}, got {tk.shape}")
+        for t in range(T):
+            for d in range(D):
+                if not m[t, d]:
+                    ax.text(t, d, str(int(tk[t, d])), ha="center", va="center", fontsize=6)
+    if title:
+        ax.set_title(title, fontsize=10)
+    if legend:
+        handles = [Patch(color=OKABE_ITO["grey"], label="kept"),
+                   Patch(color=OKABE_ITO["orange"], label="masked" if temporal is None else "masked (spatial)")]
+        if temporal is not None:
+            handles.append(Patch(color=OKABE_ITO["blue"], label="masked (temporal)"))
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+    return ax
+
+
+def plot_mask_row(masks: Sequence[np.ndarray | torch.Tensor], titles: Sequence[str],
+                  temporal: Sequence[np.ndarray | torch.Tensor | None] | None = None,
+                  suptitle: str | None = None) -> tuple[Figure, np.ndarray]:
+    """A row of (T, D) grids, one per mask (for example one per diffusion time t)."""
+    if len(masks) != len(titles) or len(masks) == 0:
+        raise ValueError("give one title per mask, and at least one mask")
+    temporal = [None] * len(masks) if temporal is None else list(temporal)
+    T, D = _to_numpy(masks[0]).shape
+    fig, axes = plt.subplots(1, len(masks), figsize=(len(masks) * (0.32 * T + 0.8) + 1.6, 0.32 * D + 1.3),
+                             squeeze=False)
+    for i, (ax, m, title, tm) in enumerate(zip(axes[0], masks, titles, temporal)):
+        plot_token_grid(m, ax=ax, temporal=tm, title=title, legend=(i == len(masks) - 1))
+        if i:
+            ax.set_ylabel("")
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=11)
+    fig.tight_layout()
+    return fig, axes[0]
+
+
+def plot_curves(x: np.ndarray | torch.Tensor, curves: Mapping[str, np.ndarray | torch.Tensor],
+                ax: Axes | None = None, xlabel: str = "", ylabel: str = "", title: str = "",
+                styles: Mapping[str, str] | None = None) -> Axes:
+    """Several labelled curves over a shared x, in the colour-blind-safe cycle."""
+    ax = ax if ax is not None else plt.subplots(figsize=(5.5, 3.5))[1]
+    xs = _to_numpy(x)
+    for i, (label, y) in enumerate(curves.items()):
+        ax.plot(xs, _to_numpy(y), (styles or {}).get(label, "-"), color=CYCLE[i % len(CYCLE)], label=label, lw=2)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, frameon=False)
+    return ax
+
+
+def _box(ax: Axes, xy: tuple[float, float], w: float, h: float, text: str, colour: str, fontsize: float = 8) -> None:
+    ax.add_patch(FancyBboxPatch(xy, w, h, boxstyle="round,pad=0.02,rounding_size=0.05",
+                                fc=colour, ec="black", lw=0.8, alpha=0.9))
+    ax.text(xy[0] + w / 2, xy[1] + h / 2, text, ha="center", va="center", fontsize=fontsize, wrap=True)
+
+
+def _arrow(ax: Axes, start: tuple[float, float], end: tuple[float, float], colour: str = "black") -> None:
+    ax.add_patch(FancyArrowPatch(start, end, arrowstyle="-|>", mutation_scale=10, color=colour, lw=1))
+
+
+def draw_architecture(ax: Axes | None = None, num_layers: int = 3) -> Axes:
+    """The paper's Fig. "Overview": VLM layers feeding layer-aligned Bridge Attention expert blocks.
+
+    Inputs (front and wrist images, instruction, Action Query) enter an L-layer VLM; hidden states
+    H^(l) of every layer condition expert block l; the expert turns a masked T x D token grid into
+    predicted tokens, detokenised into a continuous action chunk.
+    """
+    ax = ax if ax is not None else plt.subplots(figsize=(10, 4.6))[1]
+    c = OKABE_ITO
+    inputs = ["front image", "wrist image", "instruction", "Action Query"]
+    for i, name in enumerate(inputs):
+        _box(ax, (0.0, 3.3 - i * 0.95), 1.5, 0.7, name, c["sky"])
+        _arrow(ax, (1.5, 3.65 - i * 0.95), (2.2, 3.65 - i * 0.95))
+    _box(ax, (2.2, 0.45), 1.4, 3.55, "encoders +\nprojector\n+ word\ntokenizer", c["grey"])
+    ys = [0.5 + k * (3.4 / num_layers) for k in range(num_layers)]
+    h = 3.4 / num_layers - 0.25
+    for k, y in enumerate(ys):
+        _box(ax, (4.2, y), 1.6, h, f"VLM layer {k + 1}", c["green"])
+        _box(ax, (7.0, y), 1.9, h, f"expert block {k + 1}\nBridge Attn + FFN", c["orange"])
+        _arrow(ax, (5.8, y + h / 2), (7.0, y + h / 2), c["vermillion"])
+        ax.text(6.4, y + h / 2 + 0.08, f"H$^{{({k + 1})}}$", ha="center", fontsize=8, color=c["vermillion"])
+        if k:
+            _arrow(ax, (5.0, ys[k - 1] + h), (5.0, y))
+            _arrow(ax, (7.95, ys[k - 1] + h), (7.95, y))
+    _arrow(ax, (3.6, 2.2), (4.2, ys[0] + h / 2))
+    _box(ax, (7.0, -0.75), 1.9, 0.75, "masked T x D\naction tokens", c["yellow"])
+    _arrow(ax, (7.95, 0.0), (7.95, ys[0]))
+    _box(ax, (9.6, ys[-1]), 1.7, h, "token logits\n(V = 256 each)", c["purple"])
+    _arrow(ax, (8.9, ys[-1] + h / 2), (9.6, ys[-1] + h / 2))
+    _box(ax, (9.6, 1.2), 1.7, 0.9, "ReMask loop,\ndetokenise:\naction chunk", c["purple"])
+    _arrow(ax, (10.45, ys[-1]), (10.45, 2.1))
+    ax.set_xlim(-0.2, 11.5)
+    ax.set_ylim(-0.9, 4.2)
+    ax.set_axis_off()
+    ax.set_title("TS-Mask VLA: layer-aligned conditioning of a discrete diffusion action expert", fontsize=10)
+    return ax
+
+
+def draw_course_map(steps: Sequence[tuple[str, str]], ax: Axes | None = None) -> Axes:
+    """The course as a chain of boxes: one (notebook, topic) pair per step."""
+    if not steps:
+        raise ValueError("give at least one (notebook, topic) step")
+    ax = ax if ax is not None else plt.subplots(figsize=(12, 2.4))[1]
+    w, gap = 1.35, 0.25
+    for i, (name, topic) in enumerate(steps):
+        x = i * (w + gap)
+        _box(ax, (x, 0.0), w, 1.0, f"{name}\n\n{topic}", CYCLE[i % 6], fontsize=7)
+        if i:
+            _arrow(ax, (x - gap, 0.5), (x, 0.5))
+    ax.set_xlim(-0.1, len(steps) * (w + gap))
+    ax.set_ylim(-0.15, 1.15)
+    ax.set_axis_off()
+    ax.set_title("Course map: each notebook builds on the one before", fontsize=10)
+    return ax
