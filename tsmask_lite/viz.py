@@ -7,6 +7,7 @@ on the y-axis, as in the paper's Fig. "Temporal-Spatial 2D Token Masking".
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Mapping, Sequence
 
 import matplotlib.pyplot as plt
@@ -83,22 +84,34 @@ def plot_token_grid(mask: np.ndarray | torch.Tensor, ax: Axes | None = None,
 
 def plot_mask_row(masks: Sequence[np.ndarray | torch.Tensor], titles: Sequence[str],
                   temporal: Sequence[np.ndarray | torch.Tensor | None] | None = None,
-                  suptitle: str | None = None) -> tuple[Figure, np.ndarray]:
-    """A row of (T, D) grids, one per mask (for example one per diffusion time t)."""
+                  suptitle: str | None = None, axes: Sequence[Axes] | None = None,
+                  row_label: str | None = None) -> tuple[Figure, np.ndarray]:
+    """A row of (T, D) grids, one per mask (for example one per diffusion time t).
+
+    Pass ``axes`` (one per mask) to draw into an existing figure, e.g. one row per masking scheme;
+    ``row_label`` then names the row on its first grid.
+    """
     if len(masks) != len(titles) or len(masks) == 0:
         raise ValueError("give one title per mask, and at least one mask")
     temporal = [None] * len(masks) if temporal is None else list(temporal)
     T, D = _to_numpy(masks[0]).shape
-    fig, axes = plt.subplots(1, len(masks), figsize=(len(masks) * (0.32 * T + 0.8) + 1.6, 0.32 * D + 1.3),
-                             squeeze=False)
-    for i, (ax, m, title, tm) in enumerate(zip(axes[0], masks, titles, temporal)):
+    if axes is None:
+        fig, grid = plt.subplots(1, len(masks), figsize=(len(masks) * (0.32 * T + 0.8) + 1.6, 0.32 * D + 1.3),
+                                 squeeze=False)
+        axes = grid[0]
+    elif len(axes) != len(masks):
+        raise ValueError(f"give one axes per mask: {len(axes)} axes for {len(masks)} masks")
+    fig = axes[0].figure
+    for i, (ax, m, title, tm) in enumerate(zip(axes, masks, titles, temporal)):
         plot_token_grid(m, ax=ax, temporal=tm, title=title, legend=(i == len(masks) - 1))
         if i:
             ax.set_ylabel("")
+        elif row_label:
+            ax.set_ylabel(f"{row_label}\naction dimension d")
     if suptitle:
         fig.suptitle(suptitle, fontsize=11)
     fig.tight_layout()
-    return fig, axes[0]
+    return fig, np.asarray(axes)
 
 
 def plot_curves(x: np.ndarray | torch.Tensor, curves: Mapping[str, np.ndarray | torch.Tensor],
@@ -165,19 +178,25 @@ def draw_architecture(ax: Axes | None = None, num_layers: int = 3) -> Axes:
     return ax
 
 
-def draw_course_map(steps: Sequence[tuple[str, str]], ax: Axes | None = None) -> Axes:
-    """The course as a chain of boxes: one (notebook, topic) pair per step."""
+def draw_course_map(steps: Sequence[tuple[str, str]], ax: Axes | None = None, per_row: int = 4) -> Axes:
+    """The course as a chain of boxes, ``per_row`` to a row: one (notebook, topic) pair per step."""
     if not steps:
         raise ValueError("give at least one (notebook, topic) step")
-    ax = ax if ax is not None else plt.subplots(figsize=(12, 2.4))[1]
-    w, gap = 1.35, 0.25
+    rows = (len(steps) + per_row - 1) // per_row
+    ax = ax if ax is not None else plt.subplots(figsize=(11, 1.6 * rows + 0.5))[1]
+    w, h, gap = 2.2, 1.0, 0.45
     for i, (name, topic) in enumerate(steps):
-        x = i * (w + gap)
-        _box(ax, (x, 0.0), w, 1.0, f"{name}\n\n{topic}", CYCLE[i % 6], fontsize=7)
-        if i:
-            _arrow(ax, (x - gap, 0.5), (x, 0.5))
-    ax.set_xlim(-0.1, len(steps) * (w + gap))
-    ax.set_ylim(-0.15, 1.15)
+        row, col = divmod(i, per_row)
+        x, y = col * (w + gap), (rows - 1 - row) * (h + gap)
+        number, _, title = name.partition("_")
+        label = f"{number} · {title.replace('_', ' ')}\n\n" + "\n".join(textwrap.wrap(topic, 24))
+        _box(ax, (x, y), w, h, label, CYCLE[i % 6] + "88", fontsize=8)
+        if col:
+            _arrow(ax, (x - gap, y + h / 2), (x, y + h / 2))
+        elif row:
+            _arrow(ax, ((per_row - 1) * (w + gap) + w / 2, y + h + gap), (w / 2, y + h))
+    ax.set_xlim(-0.1, per_row * (w + gap))
+    ax.set_ylim(-0.15, rows * (h + gap))
     ax.set_axis_off()
     ax.set_title("Course map: each notebook builds on the one before", fontsize=10)
     return ax

@@ -1,0 +1,45 @@
+"""Pytest hooks for the whole run: every notebook must be collected, and a clear closing line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent
+NOTEBOOKS = ROOT / "notebooks"
+
+
+def _notebook_of(item: pytest.Item) -> str | None:
+    path = Path(str(item.fspath))
+    return path.name if path.suffix == ".ipynb" else None
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """When the run covers notebooks/, refuse to pass silently if nbval did not collect them all."""
+    asked = [Path(a.split("::")[0]).resolve() for a in session.config.args]
+    if not any(p == NOTEBOOKS or NOTEBOOKS.is_relative_to(p) for p in asked):
+        return
+    expected = {p.name for p in NOTEBOOKS.glob("*.ipynb")}
+    collected = {n for n in map(_notebook_of, session.items) if n}
+    missing = sorted(expected - collected)
+    if missing and not session.config.getoption("-k") and not session.config.getoption("-m"):
+        raise pytest.UsageError(
+            f"notebooks not collected: {missing}; run pytest with --nbval-lax (is nbval installed?)"
+        )
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    """Close with one line saying what ran: unit tests and notebooks, passed or failed."""
+    stats = terminalreporter.stats
+    reports = [r for key in ("passed", "failed", "error") for r in stats.get(key, [])
+               if getattr(r, "when", "call") == "call" or key == "error"]
+    nb_cells = [r for r in reports if r.nodeid.split("::")[0].endswith(".ipynb")]
+    notebooks = {r.nodeid.split("::")[0] for r in nb_cells}
+    units = len(reports) - len(nb_cells)
+    failed = len(stats.get("failed", [])) + len(stats.get("error", []))
+    verdict = "ALL PASSED" if exitstatus == 0 else f"FAILED ({failed} failing, exit status {exitstatus})"
+    terminalreporter.write_line(
+        f"tsmask_lite: {verdict}: {units} unit tests, {len(notebooks)} notebook(s) ({len(nb_cells)} cells)",
+        bold=True, green=exitstatus == 0, red=exitstatus != 0,
+    )

@@ -1,0 +1,28 @@
+# Conda users: `conda env create -f environment.yml && conda activate tsmask-lite`.
+# The same environment as `make setup`: torch pinned as the Makefile pins it, every other
+# package with the range pyproject.toml gives (tests/test_setup.py checks that they agree).
+name: tsmask-lite
+channels:
+  - conda-forge
+dependencies:
+  - python=3.11
+  - pip
+  - pip:
+      - torch==2.13.0
+      - numpy>=1.26
+      - mujoco>=3.2
+      - dm-control>=1.0.20
+      - viser>=1.0
+      - matplotlib>=3.8
+      - opencv-python-headless>=4.9
+      - tqdm>=4.66
+      - jupyterlab>=4.0
+      - ipykernel>=6.25
+      - pytest>=8.0
+      - hypothesis>=6.90
+      - nbval>=0.11
+      - nbformat>=5.9
+      - nbconvert>=7.10
+      - pyyaml>=6.0
+      - packaging>=23.0
+      - -e .

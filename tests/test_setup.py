@@ -1,0 +1,140 @@
+"""The project's set-up: environment.yml agrees with pyproject.toml, notebooks are committed clean,
+CI runs the README's test command, every public function is documented, imports flow one way."""
+
+import ast
+import importlib
+import inspect
+import json
+import pkgutil
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+import yaml
+from packaging.requirements import Requirement
+
+import tsmask_lite
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+
+
+def _pyproject_requirements() -> dict[str, Requirement]:
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    reqs = list(project["dependencies"])
+    for extra in ("course", "dev"):
+        reqs += project["optional-dependencies"][extra]
+    return {Requirement(r).name.lower(): Requirement(r) for r in reqs}
+
+
+def _environment_requirements() -> dict[str, Requirement]:
+    env = yaml.safe_load((ROOT / "environment.yml").read_text())
+    pip = next(d["pip"] for d in env["dependencies"] if isinstance(d, dict) and "pip" in d)
+    return {Requirement(r).name.lower(): Requirement(r) for r in pip if not r.startswith("-e")}
+
+
+def _makefile_torch_pin() -> str:
+    match = re.search(r"^TORCH_VERSION\s*:?=\s*(\S+)", (ROOT / "Makefile").read_text(), re.M)
+    assert match, "Makefile must define TORCH_VERSION"
+    return match.group(1)
+
+
+def test_environment_yml_matches_pip_setup():
+    py, env = _pyproject_requirements(), _environment_requirements()
+    assert set(env) == set(py), f"only in environment.yml: {set(env) - set(py)}; only in pyproject: {set(py) - set(env)}"
+    for name, req in env.items():
+        if name == "torch":
+            continue
+        assert req.specifier == py[name].specifier, f"{name}: {req.specifier} vs pyproject {py[name].specifier}"
+    pin = _makefile_torch_pin()
+    assert str(env["torch"].specifier) == f"=={pin}", "environment.yml must pin torch as the Makefile does"
+    assert py["torch"].specifier.contains(pin), f"pyproject's torch range must admit the pin {pin}"
+
+
+def test_installed_torch_is_the_pinned_one():
+    import torch
+    assert torch.__version__.split("+")[0] == _makefile_torch_pin()
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_committed_without_outputs(path):
+    nb = json.loads(path.read_text())
+    dirty = [i for i, c in enumerate(nb["cells"])
+             if c["cell_type"] == "code" and (c.get("outputs") or c.get("execution_count") is not None)]
+    assert not dirty, f"{path.name}: code cells {dirty} carry outputs or execution counts; clear them"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_style(path):
+    cells = json.loads(path.read_text())["cells"]
+    first, last = "".join(cells[0]["source"]), "".join(cells[-1]["source"])
+    assert cells[0]["cell_type"] == "markdown" and first.startswith("# "), "open with a title"
+    assert "learn" in first.lower(), "say what the student will learn"
+    assert cells[-1]["cell_type"] == "markdown" and "summary" in last.lower(), "end with a summary"
+    code = ["".join(c["source"]) for c in cells if c["cell_type"] == "code"]
+    assert "fast_mode()" in code[0], "the first code cell is the setup cell with the fast-mode switch"
+    assert sum("assert " in c for c in code) >= len(code) // 2, "most steps end with an assert"
+
+
+def test_notebooks_follow_the_course_map():
+    stems = [p.stem for p in NOTEBOOKS]
+    order = [name for name, _ in tsmask_lite.COURSE_MAP]
+    assert stems, "no notebooks found"
+    assert all(s in order for s in stems), f"notebooks missing from COURSE_MAP: {set(stems) - set(order)}"
+    assert stems == [s for s in order if s in stems]
+
+
+def test_ci_runs_the_readme_test_command():
+    readme = (ROOT / "README.md").read_text()
+    quick = readme.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    commands = re.findall(r"```(?:bash|sh)?\n(.*?)```", quick, re.S)
+    lines = [line.strip() for block in commands for line in block.splitlines() if line.strip() and not line.startswith("#")]
+    assert len(lines) == 2, f"the quick start must be two commands, found {lines}"
+    test_command = lines[1]
+    ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert test_command in ci, f".ci/run must run the README's test command {test_command!r}"
+
+
+def _modules():
+    return sorted(m.name for m in pkgutil.walk_packages(tsmask_lite.__path__, "tsmask_lite."))
+
+
+@pytest.mark.parametrize("name", _modules())
+def test_public_api_is_documented(name):
+    module = importlib.import_module(name)
+    assert module.__doc__, f"{name} has no module docstring"
+    for attr, obj in vars(module).items():
+        if attr.startswith("_") or getattr(obj, "__module__", None) != name:
+            continue
+        if inspect.isfunction(obj) or inspect.isclass(obj):
+            assert obj.__doc__, f"{name}.{attr} has no docstring"
+        if inspect.isclass(obj):
+            for meth, fn in vars(obj).items():
+                if not meth.startswith("_") and inspect.isfunction(fn):
+                    assert fn.__doc__, f"{name}.{attr}.{meth} has no docstring"
+
+
+# The import graph flows one way: each module may import only the modules listed for it.
+ALLOWED_IMPORTS = {
+    "tsmask_lite.runtime": set(),
+    "tsmask_lite.tokenizer": set(),
+    "tsmask_lite.masking": set(),
+    "tsmask_lite.synthetic": set(),
+    "tsmask_lite.vq_baseline": set(),
+    "tsmask_lite.viz": set(),
+    "tsmask_lite.exercises": {"tsmask_lite.tokenizer", "tsmask_lite.masking"},
+}
+
+
+@pytest.mark.parametrize("name", _modules())
+def test_import_graph_flows_one_way(name):
+    assert name in ALLOWED_IMPORTS, f"place {name} in ALLOWED_IMPORTS (which modules may it import?)"
+    tree = ast.parse(Path(importlib.import_module(name).__file__).read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("tsmask_lite"):
+            imported.add(node.module)
+        elif isinstance(node, ast.Import):
+            imported |= {a.name for a in node.names if a.name.startswith("tsmask_lite")}
+    assert imported <= ALLOWED_IMPORTS[name], f"{name} imports {imported - ALLOWED_IMPORTS[name]}"

@@ -1,0 +1,51 @@
+"""The shared plotting helpers draw what they are given."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from tsmask_lite import COURSE_MAP, masking, viz  # noqa: E402
+
+
+def test_token_grid_shows_the_mask_and_stages():
+    mask, temporal, _ = masking.temporal_spatial_mask(1, 8, 7, 0.4, torch.Generator().manual_seed(0), return_stages=True)
+    ax = viz.plot_token_grid(mask[0], temporal=temporal[0], tokens=torch.randint(0, 256, (8, 7)))
+    cats = ax.images[0].get_array()
+    assert cats.shape == (7, 8)                               # dimensions on y, time on x
+    assert np.array_equal(cats == 2, temporal[0].numpy().T)   # temporal cells in their own colour
+    assert np.array_equal(cats > 0, mask[0].numpy().T)
+    assert len(ax.texts) == int((~mask[0]).sum())             # token ids written on kept cells only
+    assert ax.get_xlabel() == "time step t"
+    plt.close("all")
+
+
+def test_mask_row_and_curves():
+    masks = [masking.random_mask_1d(1, 8, 7, r)[0] for r in (0.2, 0.5, 0.9)]
+    fig, axes = viz.plot_mask_row(masks, ["a", "b", "c"], suptitle="row")
+    assert len(axes) == 3 and [a.get_title() for a in axes] == ["a", "b", "c"]
+    ax = viz.plot_curves(np.arange(3), {"one": np.ones(3), "two": np.zeros(3)}, xlabel="x", ylabel="y")
+    assert [line.get_label() for line in ax.lines] == ["one", "two"]
+    assert ax.lines[0].get_color() != ax.lines[1].get_color()
+    plt.close("all")
+
+
+def test_diagrams_draw():
+    ax = viz.draw_architecture(num_layers=3)
+    assert sum("expert block" in t.get_text() for t in ax.texts) == 3
+    ax = viz.draw_course_map(COURSE_MAP)
+    assert sum(t.get_text().startswith("0") for t in ax.texts) == len(COURSE_MAP)
+    assert len(ax.patches) >= len(COURSE_MAP)
+    plt.close("all")
+
+
+def test_bad_shapes():
+    with pytest.raises(ValueError, match=r"\(T, D\)"):
+        viz.plot_token_grid(np.zeros((2, 3, 4), dtype=bool))
+    with pytest.raises(ValueError, match="one title per mask"):
+        viz.plot_mask_row([np.zeros((2, 2))], ["a", "b"])
+    plt.close("all")
