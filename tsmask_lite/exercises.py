@@ -50,7 +50,7 @@ def check_encode_scalar(encode_scalar: Callable[[float], int]) -> CheckResult:
         try:
             got = encode_scalar(x)
         except NotImplementedError:
-            return CheckResult(NOT_ATTEMPTED, "encode_scalar still raises NotImplementedError: fill it in.")
+            return CheckResult(NOT_ATTEMPTED, f"{encode_scalar.__name__} still raises NotImplementedError: fill it in.")
         except Exception as exc:  # the student's code failed: show how
             return CheckResult(WRONG, f"encode_scalar({x!r}) raised {type(exc).__name__}: {exc}")
         if isinstance(got, (bool, np.bool_)) or not isinstance(got, (int, np.integer)):
@@ -71,7 +71,7 @@ def check_temporal_stage(temporal_stage: Callable[..., torch.Tensor]) -> CheckRe
     try:
         frames = temporal_stage(batch, T, ratio, torch.Generator().manual_seed(0))
     except NotImplementedError:
-        return CheckResult(NOT_ATTEMPTED, "temporal_stage still raises NotImplementedError: fill it in.")
+        return CheckResult(NOT_ATTEMPTED, f"{temporal_stage.__name__} still raises NotImplementedError: fill it in.")
     except Exception as exc:
         return CheckResult(WRONG, f"temporal_stage raised {type(exc).__name__}: {exc}")
     if not isinstance(frames, torch.Tensor) or frames.dtype != torch.bool:
