@@ -8,6 +8,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent
 NOTEBOOKS = ROOT / "notebooks"
+_CLOSING = pytest.StashKey[tuple[str, bool]]()
 
 
 def _notebook_of(item: pytest.Item) -> str | None:
@@ -30,7 +31,7 @@ def pytest_collection_finish(session: pytest.Session) -> None:
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
-    """Close with one line saying what ran: unit tests and notebooks, passed or failed."""
+    """Prepare the closing line (what ran: unit tests and notebooks, passed or failed)."""
     stats = terminalreporter.stats
     reports = [r for key in ("passed", "failed", "error") for r in stats.get(key, [])
                if getattr(r, "when", "call") == "call" or key == "error"]
@@ -39,7 +40,17 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
     units = len(reports) - len(nb_cells)
     failed = len(stats.get("failed", [])) + len(stats.get("error", []))
     verdict = "ALL PASSED" if exitstatus == 0 else f"FAILED ({failed} failing, exit status {exitstatus})"
-    terminalreporter.write_line(
+    if exitstatus == pytest.ExitCode.NO_TESTS_COLLECTED:
+        verdict = "FAILED: no test ran"
+    config.stash[_CLOSING] = (
         f"tsmask_lite: {verdict}: {units} unit tests, {len(notebooks)} notebook(s) ({len(nb_cells)} cells)",
-        bold=True, green=exitstatus == 0, red=exitstatus != 0,
+        exitstatus == 0,
     )
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Write the closing line last, after pytest's own summary."""
+    reporter = config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None and _CLOSING in config.stash:
+        line, ok = config.stash[_CLOSING]
+        reporter.write_line(line, bold=True, green=ok, red=not ok)
