@@ -124,6 +124,14 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.vq_baseline": set(),
     "tsmask_lite.viz": set(),
     "tsmask_lite.exercises": {"tsmask_lite.tokenizer", "tsmask_lite.masking"},
+    "tsmask_lite.instruction": set(),
+    "tsmask_lite.bridge": set(),
+    "tsmask_lite.vlm": set(),
+    "tsmask_lite.decoding": set(),
+    "tsmask_lite.losses": {"tsmask_lite.decoding"},
+    "tsmask_lite.expert": {"tsmask_lite.bridge", "tsmask_lite.vlm"},
+    "tsmask_lite.model": {"tsmask_lite.decoding", "tsmask_lite.expert", "tsmask_lite.losses",
+                          "tsmask_lite.masking", "tsmask_lite.vlm"},
 }
 
 

@@ -1,0 +1,87 @@
+"""Masked-token cross-entropy and the step-unroll loss (paper, Sec. "Training and Inference")."""
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from tsmask_lite.losses import combine_losses, masked_token_loss, ts_mask_loss, unroll_inputs
+
+B, T, D, V = 3, 4, 3, 256
+
+
+def data(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    logits = torch.randn(B, T, D, V, generator=g)
+    targets = torch.randint(0, V, (B, T, D), generator=g)
+    mask = torch.rand(B, T, D, generator=g) < 0.5
+    mask[:, 0, 0] = True
+    return logits, targets, mask
+
+
+def test_masked_loss_is_mean_ce_over_masked_positions():
+    logits, targets, mask = data()
+    expected = F.cross_entropy(logits[mask], targets[mask])
+    torch.testing.assert_close(masked_token_loss(logits, targets, mask), expected)
+
+
+def test_masked_loss_ignores_unmasked_positions():
+    logits, targets, mask = data()
+    base = masked_token_loss(logits, targets, mask)
+    changed = logits.clone()
+    changed[~mask] = float("nan")                        # even garbage there changes nothing
+    torch.testing.assert_close(masked_token_loss(changed, targets, mask), base)
+    other_targets = torch.where(mask, targets, (targets + 7) % V)
+    torch.testing.assert_close(masked_token_loss(logits, other_targets, mask), base)
+
+
+def test_valid_steps_and_errors():
+    logits, targets, mask = data()
+    valid = torch.ones(B, T, dtype=torch.bool)
+    valid[:, -1] = False
+    keep = mask & valid[..., None]
+    torch.testing.assert_close(masked_token_loss(logits, targets, mask, valid), F.cross_entropy(logits[keep], targets[keep]))
+    with pytest.raises(ValueError, match="expected logits"):
+        masked_token_loss(logits[..., 0], targets, mask)
+    with pytest.raises(TypeError, match="bool"):
+        masked_token_loss(logits, targets, mask.float())
+
+
+def test_unroll_inputs_backfill_the_confident_and_keep_the_rest():
+    logits, targets, mask = data()
+    tokens, still = unroll_inputs(logits, targets, mask, mask_id=V, num_iters=8, generator=torch.Generator().manual_seed(0))
+    assert not (still & ~mask).any(), "only masked positions stay masked"
+    assert torch.all(still.sum(dim=(1, 2)) >= 1)
+    assert (tokens[still] == V).all()
+    assert torch.equal(tokens[~mask], targets[~mask]), "unmasked positions keep the ground truth"
+    filled = mask & ~still
+    assert torch.equal(tokens[filled], logits.argmax(-1)[filled]), "back-fill with the model's own predictions"
+    conf = logits.softmax(-1).max(-1).values
+    for b in range(B):
+        if filled[b].any():
+            assert conf[b][still[b]].max() <= conf[b][filled[b]].min(), "the most confident are filled back"
+    # counts follow ceil(gamma(i/I) |M|) for some i in 1..I-1
+    allowed = {math.ceil(math.cos(math.pi * i / 16) * n) for n in range(1, T * D + 1) for i in range(1, 8)}
+    assert all(c in allowed for c in still.sum(dim=(1, 2)).tolist())
+
+
+def test_combined_loss_and_gradients():
+    torch.testing.assert_close(combine_losses(torch.tensor(2.0), torch.tensor(4.0), 0.5), torch.tensor(8 / 3))
+    with pytest.raises(ValueError, match="lambda"):
+        combine_losses(torch.tensor(1.0), torch.tensor(1.0), -1)
+    _, targets, mask = data()
+    table = torch.zeros(T, D, V, requires_grad=True)
+    passes = []
+
+    def predict(tokens):
+        passes.append(tokens.clone())
+        return table[None].expand(tokens.shape[0], -1, -1, -1) + 0.0 * tokens[..., None]
+    out = ts_mask_loss(predict, targets, mask, mask_id=V, lam=0.5, generator=torch.Generator().manual_seed(0))
+    assert len(passes) == 2 and (passes[0][mask] == V).all()
+    torch.testing.assert_close(out["loss"], (out["mask_loss"] + 0.5 * out["unroll_loss"]) / 1.5)
+    out["loss"].backward()
+    assert table.grad.abs().sum() > 0
+    passes.clear()
+    plain = ts_mask_loss(predict, targets, mask, mask_id=V, lam=0)
+    assert len(passes) == 1 and plain["unroll_loss"] == 0

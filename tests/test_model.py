@@ -1,0 +1,135 @@
+"""Lite VLM, instruction tokenizer, action expert and the joined model (paper, Sec. "Method")."""
+
+import pytest
+import torch
+
+from helpers import INSTRUCTIONS, tiny_batch, tiny_model
+from tsmask_lite.instruction import PAD_ID, UNK_ID, WordTokenizer
+from tsmask_lite.vlm import Backbone, BackboneOutput
+
+
+def test_word_tokenizer():
+    words = WordTokenizer.from_texts(INSTRUCTIONS)
+    ids, pad = words.encode(["Pick up the RED cube!", "pick up the purple cube"])
+    assert ids.shape == (2, words.max_len) and pad.dtype == torch.bool
+    assert words.decode(ids)[0] == "pick up the red cube"
+    assert ids[1, 3] == UNK_ID and (ids[pad] == PAD_ID).all() and not pad[:, :5].any()
+    assert WordTokenizer.from_dict(words.to_dict()).vocabulary == words.vocabulary
+    assert WordTokenizer.from_texts(reversed(INSTRUCTIONS)).vocabulary == words.vocabulary
+    with pytest.raises(ValueError, match="at most"):
+        words.encode(["pick " * (words.max_len + 1)])
+    with pytest.raises(TypeError, match="list of instructions"):
+        words.encode("pick up the red cube")
+
+
+def test_vlm_returns_every_layer_and_token_roles():
+    model, words = tiny_model(layers=3)
+    out = model.backbone(tiny_batch(words))
+    assert isinstance(model.backbone, Backbone) and isinstance(out, BackboneOutput)
+    assert out.num_layers == 3 and all(h.shape == (3, model.backbone.num_tokens, 32) for h in out.hidden_states)
+    cfg = model.backbone.config
+    n_image = 2 * cfg.image_grid ** 2
+    assert out.task_index.tolist() == list(range(n_image + cfg.max_words))
+    assert len(out.aq_index) == cfg.num_action_queries + 1          # AQ tokens plus the proprio token
+    assert set(out.task_index.tolist()).isdisjoint(out.aq_index.tolist())
+    assert out.padding[:, n_image:n_image + cfg.max_words].any() and not out.padding[:, out.aq_index].any()
+    # layers differ from each other (each is a real transformer layer's output)
+    assert not torch.allclose(out.hidden_states[0], out.hidden_states[1])
+
+
+def test_instruction_changes_the_vision_tokens_only_with_film():
+    for film, expect_change in ((True, True), (False, False)):
+        model, words = tiny_model(film=film)
+        for f in model.backbone.image_encoder.films:      # FiLM starts at the identity; give it weights
+            torch.nn.init.normal_(f.proj.weight, std=0.5)
+        batch = tiny_batch(words, batch=2)
+        ids, pad = words.encode([INSTRUCTIONS[0], INSTRUCTIONS[1]])
+        batch["front"][1], batch["wrist"][1] = batch["front"][0], batch["wrist"][0]
+        tokens = model.backbone.image_encoder(batch["front"].float(), model.backbone.word_embedding(ids).mean(1))
+        assert (not torch.allclose(tokens[0], tokens[1])) == expect_change
+
+
+def test_vlm_errors():
+    model, words = tiny_model()
+    batch = tiny_batch(words)
+    with pytest.raises(KeyError, match="wrist"):
+        model.backbone({k: v for k, v in batch.items() if k != "wrist"})
+    bad = dict(batch, front=torch.rand(3, 3, 16, 16))
+    with pytest.raises(ValueError, match=r"camera 'front': expected images \(batch, 3, 32, 32\)"):
+        model.backbone(bad)
+    with pytest.raises(ValueError, match="proprio contains NaN"):
+        model.backbone(dict(batch, proprio=torch.full((3, 5), float("nan"))))
+
+
+def test_expert_logits_and_layer_alignment():
+    model, words = tiny_model(layers=2)
+    out = model.backbone(tiny_batch(words))
+    tokens = torch.full((3, 4, 3), model.mask_id)
+    logits = model.expert(tokens, model.expert.condition(out))
+    assert logits.shape == (3, 4, 3, 256)
+    # layer-aligned: perturbing VLM layer 1 changes the output; with last-layer conditioning it does not
+    perturbed = BackboneOutput([out.hidden_states[0] + 1.0, out.hidden_states[1]], out.task_index, out.aq_index, out.padding)
+    assert not torch.allclose(model.expert(tokens, model.expert.condition(perturbed)), logits)
+    last, _ = tiny_model(layers=2, layer_aligned=False)
+    base = last.expert(tokens, last.expert.condition(out))
+    torch.testing.assert_close(last.expert(tokens, last.expert.condition(perturbed)), base)
+
+
+def test_expert_errors():
+    model, words = tiny_model(layers=2)
+    cond = model.expert.condition(model.backbone(tiny_batch(words)))
+    with pytest.raises(ValueError, match=r"tokens must be \(batch, 4, 3\)"):
+        model.expert(torch.zeros(3, 4, 4, dtype=torch.long), cond)
+    with pytest.raises(ValueError, match=r"\[0, 256\]"):
+        model.expert(torch.full((3, 4, 3), 257), cond)
+    with pytest.raises(TypeError, match="int64"):
+        model.expert(torch.zeros(3, 4, 3), cond)
+    three, _ = tiny_model(layers=3)
+    with pytest.raises(ValueError, match="2 blocks but the backbone returned 3 layers"):
+        model.expert.condition(three.backbone(tiny_batch(words)))
+
+
+def test_cached_and_uncached_decoding_agree():
+    model, words = tiny_model()
+    model.eval()
+    batch = tiny_batch(words)
+    with torch.no_grad():
+        cached = model.decode(batch, num_iters=5, cached=True, generator=torch.Generator().manual_seed(3))
+        naive = model.decode(batch, num_iters=5, cached=False, generator=torch.Generator().manual_seed(3))
+        other = model.decode(batch, num_iters=5, cached=True, generator=torch.Generator().manual_seed(4))
+    assert cached.shape == (3, 4, 3) and cached.max() < 256
+    assert torch.equal(cached, naive)
+    assert not torch.equal(cached, other)
+
+
+def test_backbone_runs_once_per_chunk_when_cached():
+    model, words = tiny_model()
+    calls = []
+    model.backbone.register_forward_hook(lambda *a: calls.append(1))
+    with torch.no_grad():
+        model.decode(tiny_batch(words), num_iters=6, cached=True)
+        assert len(calls) == 1
+        model.decode(tiny_batch(words), num_iters=6, cached=False)
+    assert len(calls) == 1 + 6
+
+
+def test_loss_trains_everything_including_the_gate():
+    model, words = tiny_model()
+    batch = tiny_batch(words)
+    targets = torch.randint(0, 256, (3, 4, 3))
+    losses = model.loss(batch, targets, generator=torch.Generator().manual_seed(0))
+    losses["loss"].backward()
+    assert losses["mask"].shape == (3, 4, 3) and losses["mask"].any()
+    assert all(b.attn.gate.grad is not None and b.attn.gate.grad.abs() > 0 for b in model.expert.blocks)
+    assert model.backbone.action_queries.grad.abs().sum() > 0
+    assert model.backbone.image_encoder.conv_stack[0].weight.grad.abs().sum() > 0
+    counts = model.parameter_counts()
+    assert counts["total"] == counts["backbone"] + counts["expert"] > 0
+
+
+def test_model_rejects_mismatched_parts():
+    a, _ = tiny_model(layers=2)
+    b, _ = tiny_model(layers=3)
+    from tsmask_lite.model import TSMaskModel
+    with pytest.raises(ValueError, match="one block per layer"):
+        TSMaskModel(a.backbone, b.expert)

@@ -1,0 +1,115 @@
+r"""ReMask decoding (paper, Sec. "Training and Inference", Fig. "Inference procedure").
+
+Inference starts from a fully masked T x D grid. At iteration i = 1..I the model predicts every
+masked position; tokens are sampled from the softmax (or taken greedily) and the confidence of a
+token is the probability of the chosen id. :math:`\Omega_i` is the set filled at iteration i; the
+
+.. math::  m_i = \left\lceil \gamma\!\left(\tfrac{i}{I}\right) |\Omega_i| \right\rceil,
+           \qquad \gamma(u) = \cos\left(\tfrac{\pi u}{2}\right)
+
+lowest-confidence tokens of :math:`\Omega_i` are masked again; tokens kept at an earlier iteration
+are never masked again. :math:`\gamma(1) = 0`, so the grid is fully determined after iteration I.
+
+``rule="maskgit"`` uses MaskGIT's rule instead for comparison: after iteration i,
+:math:`\lfloor \gamma(i/I) N \rfloor` tokens stay masked, counted from the initial number N and
+clipped so that each iteration fixes at least one new token.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+REMASK_RULES = ("remask", "maskgit")
+
+
+def remask_gamma(u: float) -> float:
+    r"""The re-masking schedule :math:`\gamma(u) = \cos(\pi u / 2)` on [0, 1], exactly 0 at u = 1."""
+    if not 0 <= u <= 1:
+        raise ValueError(f"u must lie in [0, 1], got {u}")
+    return 0.0 if u == 1 else math.cos(math.pi * u / 2)
+
+
+def remask_counts(num_tokens: int, num_iters: int, rule: str = "remask") -> list[int]:
+    """Tokens still masked after each of the ``num_iters`` iterations, starting from ``num_tokens``."""
+    if num_tokens < 1 or num_iters < 1:
+        raise ValueError(f"num_tokens and num_iters must be positive, got {num_tokens} and {num_iters}")
+    if rule not in REMASK_RULES:
+        raise ValueError(f"unknown re-masking rule {rule!r}; expected one of {REMASK_RULES}")
+    counts, masked = [], num_tokens
+    for i in range(1, num_iters + 1):
+        gamma = remask_gamma(i / num_iters)
+        if rule == "remask":
+            masked = math.ceil(gamma * masked)          # m_i = ceil(gamma(i/I) |Omega_i|), |Omega_i| = masked
+        elif i < num_iters:
+            masked = max(1, min(masked - 1, math.floor(gamma * num_tokens)))
+        else:
+            masked = 0
+        counts.append(masked)
+    return counts
+
+
+@dataclass
+class DecodeStep:
+    """One ReMask iteration: what was filled, what is masked again, tokens and confidences after it."""
+
+    filled: torch.Tensor        # (B, T, D) bool: Omega_i, the positions predicted at this iteration
+    mask: torch.Tensor          # (B, T, D) bool: masked after this iteration (the re-masked part of Omega_i)
+    tokens: torch.Tensor        # (B, T, D) int64: the grid after this iteration ([MASK] where masked)
+    confidence: torch.Tensor    # (B, T, D) float: probability of the chosen token where filled, else 0
+
+
+def _choose(logits: torch.Tensor, temperature: float, greedy: bool,
+            generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample (Gumbel-max) or take the arg-max of softmax(logits / temperature); return ids and probs."""
+    scaled = logits.float() / temperature
+    if greedy:
+        choice = scaled.argmax(dim=-1)
+    else:
+        u = torch.rand(scaled.shape, generator=generator).to(scaled.device).clamp_(1e-12, 1 - 1e-12)
+        choice = (scaled - torch.log(-torch.log(u))).argmax(dim=-1)
+    confidence = scaled.softmax(dim=-1).gather(-1, choice.unsqueeze(-1)).squeeze(-1)
+    return choice, confidence
+
+
+def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], batch: int, T: int, D: int,
+                  num_iters: int, mask_id: int = 256, temperature: float = 1.0, greedy: bool = False,
+                  rule: str = "remask", generator: torch.Generator | None = None, return_history: bool = False,
+                  device: torch.device | str = "cpu"):
+    """Decode a (batch, T, D) token grid in ``num_iters`` parallel passes of ``predict(tokens, mask)``.
+
+    ``predict`` gets the current grid (``mask_id`` at masked positions) and the bool mask and returns
+    logits (batch, T, D, V). Returns the int64 tokens; with ``return_history=True`` returns
+    ``(tokens, history)``, one ``DecodeStep`` per iteration.
+    """
+    if temperature <= 0 or not math.isfinite(temperature):
+        raise ValueError(f"temperature must be a positive number, got {temperature}")
+    counts = remask_counts(T * D, num_iters, rule)
+    tokens = torch.full((batch, T, D), mask_id, dtype=torch.long, device=device)
+    mask = torch.ones(batch, T, D, dtype=torch.bool, device=device)
+    history = []
+    for still_masked in counts:
+        logits = predict(tokens, mask)
+        if logits.dim() != 4 or logits.shape[:3] != (batch, T, D):
+            raise ValueError(f"predict must return logits (batch, T, D, V) = ({batch}, {T}, {D}, V), "
+                             f"got {tuple(logits.shape)}")
+        if logits.shape[-1] > mask_id:
+            raise ValueError(f"predict returned {logits.shape[-1]} logits per token, but ids >= mask_id {mask_id} "
+                             f"are reserved for [MASK]")
+        if not torch.isfinite(logits[mask]).all():
+            raise ValueError("predict returned NaN or inf logits at masked positions")
+        choice, confidence = _choose(logits, temperature, greedy, generator)
+        filled = mask
+        tokens = torch.where(filled, choice, tokens)
+        confidence = torch.where(filled, confidence, torch.zeros_like(confidence))
+        # re-mask the `still_masked` lowest-confidence tokens of Omega_i; kept tokens never come back
+        ranked = torch.where(filled, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
+        order = ranked.argsort(dim=1, stable=True).argsort(dim=1, stable=True)
+        mask = (order < still_masked).view(batch, T, D) & filled
+        tokens = torch.where(mask, torch.full_like(tokens, mask_id), tokens)
+        if return_history:
+            history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence))
+    return (tokens, history) if return_history else tokens

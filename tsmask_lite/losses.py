@@ -1,0 +1,97 @@
+r"""Training losses (paper, Sec. "Training and Inference").
+
+The masked-token cross-entropy over the masked set :math:`\mathcal{M}`,
+
+.. math::  \mathcal{L}_{mask} = -\frac{1}{|\mathcal{M}|} \sum_{i \in \mathcal{M}} \log p_\theta(a_i \mid \tilde{\mathbf{a}}, \mathbf{H}),
+
+and the step-unroll loss: "after the first forward pass, high-confidence predictions are filled back
+into the sequence, and a second prediction is performed on the remaining masked positions";
+:math:`\mathcal{L}_{unroll}` is the same cross-entropy on the positions still masked. They combine as
+:math:`\mathcal{L} = (\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll}) / (1 + \lambda)`, lambda = 0.5.
+How many stay masked for the second pass: as many as the ReMask rule would leave at a random
+iteration i in 1..I-1, :math:`\lceil \gamma(i/I) |\mathcal{M}| \rceil` (at least one).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+
+from tsmask_lite.decoding import remask_gamma
+
+
+def masked_token_loss(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor,
+                      valid: torch.Tensor | None = None, label_smoothing: float = 0.0) -> torch.Tensor:
+    """Mean cross-entropy over masked positions only; logits (B, T, D, V), targets and mask (B, T, D).
+
+    ``valid`` (B, T) or (B, T, D) excludes padded steps (a chunk running past the episode end).
+    Positions outside the mask contribute nothing, whatever their logits.
+    """
+    if logits.dim() != 4 or logits.shape[:3] != targets.shape or mask.shape != targets.shape:
+        raise ValueError(f"expected logits (B, T, D, V) and targets, mask (B, T, D); got {tuple(logits.shape)}, "
+                         f"{tuple(targets.shape)}, {tuple(mask.shape)}")
+    if mask.dtype != torch.bool:
+        raise TypeError(f"mask must be bool, got {mask.dtype}")
+    weight = mask
+    if valid is not None:
+        weight = weight & (valid[..., None] if valid.dim() == 2 else valid).bool()
+    ce = F.cross_entropy(logits.flatten(0, 2).float(), targets.flatten(), reduction="none",
+                         label_smoothing=label_smoothing).view(targets.shape)
+    ce = torch.where(weight, ce, torch.zeros_like(ce))   # where, not multiply: NaN logits outside stay out
+    return ce.sum() / weight.sum().clamp(min=1)
+
+
+def unroll_inputs(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, mask_id: int,
+                  num_iters: int = 8, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The second pass's input: back-fill the most confident predictions, keep the rest masked.
+
+    Per sample a random iteration i in 1..I-1 sets how many stay masked, ceil(gamma(i/I) |M|) >= 1;
+    those are the lowest-confidence masked positions. No gradient flows through the back-fill.
+    Returns (tokens, still_masked).
+    """
+    if num_iters < 2:
+        raise ValueError(f"the step-unroll loss needs num_iters >= 2, got {num_iters}")
+    with torch.no_grad():
+        probs = logits.detach().float().softmax(dim=-1)
+        confidence, predicted = probs.max(dim=-1)
+        b = targets.shape[0]
+        n_masked = mask.flatten(1).sum(dim=1)
+        iteration = torch.randint(1, num_iters, (b,), generator=generator)
+        gamma = torch.tensor([remask_gamma(i / num_iters) for i in iteration.tolist()])
+        keep_masked = torch.ceil(gamma * n_masked.cpu()).long().clamp(min=1).to(mask.device)
+        ranked = torch.where(mask, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
+        order = ranked.argsort(dim=1, stable=True).argsort(dim=1, stable=True)
+        still_masked = (order < keep_masked[:, None]).view_as(mask) & mask
+        tokens = torch.where(mask, predicted, targets)
+        tokens = torch.where(still_masked, torch.full_like(tokens, mask_id), tokens)
+    return tokens, still_masked
+
+
+def combine_losses(mask_loss: torch.Tensor, unroll_loss: torch.Tensor, lam: float = 0.5) -> torch.Tensor:
+    r"""The paper's :math:`(\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll}) / (1 + \lambda)`."""
+    if lam < 0 or not math.isfinite(lam):
+        raise ValueError(f"lambda must be a non-negative number, got {lam}")
+    return (mask_loss + lam * unroll_loss) / (1 + lam)
+
+
+def ts_mask_loss(predict: Callable[[torch.Tensor], torch.Tensor], targets: torch.Tensor, mask: torch.Tensor,
+                 mask_id: int, lam: float = 0.5, num_iters: int = 8, valid: torch.Tensor | None = None,
+                 generator: torch.Generator | None = None, label_smoothing: float = 0.0) -> dict[str, torch.Tensor]:
+    """Both passes: ``predict(tokens)`` gives logits for a (B, T, D) grid with ``mask_id`` at masked cells.
+
+    Returns ``{"loss", "mask_loss", "unroll_loss"}``; with ``lam = 0`` the second pass is skipped
+    (``unroll_loss`` is then 0).
+    """
+    if targets.dtype != torch.long or mask.shape != targets.shape:
+        raise ValueError("targets must be int64 (B, T, D) and mask a bool tensor of the same shape")
+    tokens = torch.where(mask, torch.full_like(targets, mask_id), targets)
+    logits = predict(tokens)
+    mask_loss = masked_token_loss(logits, targets, mask, valid, label_smoothing)
+    if lam == 0:
+        return {"loss": mask_loss, "mask_loss": mask_loss, "unroll_loss": torch.zeros_like(mask_loss)}
+    tokens2, mask2 = unroll_inputs(logits, targets, mask, mask_id, num_iters, generator)
+    unroll_loss = masked_token_loss(predict(tokens2), targets, mask2, valid, label_smoothing)
+    return {"loss": combine_losses(mask_loss, unroll_loss, lam), "mask_loss": mask_loss, "unroll_loss": unroll_loss}

@@ -1,0 +1,87 @@
+"""TS-Mask VLA at course scale: a backbone plus the layer-aligned action expert (paper, Fig. "Overview").
+
+``TSMaskModel`` joins any ``Backbone`` (the lite VLM by default) and the ``ActionExpert``, and gives
+the three things the rest of the course needs: logits for a token grid, ReMask decoding of a chunk
+with the backbone run once and its task/AQ keys and values reused across iterations (the paper's
+"the VLM encodes multimodal context and conditions the Discrete Diffusion Action Expert"; the
+condition does not change between iterations), and the training loss.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from tsmask_lite.decoding import remask_decode
+from tsmask_lite.expert import ActionExpert
+from tsmask_lite.losses import ts_mask_loss
+from tsmask_lite.masking import make_mask, sample_mask_ratio
+from tsmask_lite.vlm import Backbone
+
+
+class TSMaskModel(nn.Module):
+    """Backbone + Discrete Diffusion Action Expert, with cached ReMask decoding."""
+
+    def __init__(self, backbone: Backbone, expert: ActionExpert) -> None:
+        super().__init__()
+        if backbone.num_layers != expert.config.num_layers:
+            raise ValueError(f"backbone has {backbone.num_layers} layers, expert {expert.config.num_layers} blocks: "
+                             f"layer-aligned conditioning needs one block per layer")
+        if backbone.width != expert.config.cond_width:
+            raise ValueError(f"backbone width {backbone.width} != expert cond_width {expert.config.cond_width}")
+        self.backbone = backbone
+        self.expert = expert
+
+    @property
+    def mask_id(self) -> int:
+        """The [MASK] id, V."""
+        return self.expert.mask_id
+
+    def logits(self, batch: dict[str, torch.Tensor], tokens: torch.Tensor) -> torch.Tensor:
+        """Run backbone and expert on one observation batch and token grid; logits (B, T, D, V)."""
+        return self.expert(tokens, self.expert.condition(self.backbone(batch)))
+
+    def decode(self, batch: dict[str, torch.Tensor], num_iters: int = 8, cached: bool = True,
+               temperature: float = 1.0, greedy: bool = False, rule: str = "remask",
+               generator: torch.Generator | None = None, return_history: bool = False):
+        """ReMask-decode one chunk per sample: token grid (B, T, D) (and the history if asked).
+
+        ``cached=True`` runs the backbone once and reuses the per-layer AQ/task keys and values
+        across the ``num_iters`` iterations; ``cached=False`` recomputes everything each time.
+        """
+        cfg = self.expert.config
+        batch_size = batch["instruction_ids"].shape[0]
+        if cached:
+            condition = self.expert.condition(self.backbone(batch))
+
+            def predict(tokens, mask):
+                return self.expert(tokens, condition)
+        else:
+            def predict(tokens, mask):
+                return self.logits(batch, tokens)
+        return remask_decode(predict, batch_size, cfg.T, cfg.D, num_iters, mask_id=self.mask_id,
+                             temperature=temperature, greedy=greedy, rule=rule, generator=generator,
+                             return_history=return_history, device=batch["instruction_ids"].device)
+
+    def loss(self, batch: dict[str, torch.Tensor], targets: torch.Tensor, mask_scheme: str = "2d",
+             lam: float = 0.5, num_iters: int = 8, valid: torch.Tensor | None = None,
+             generator: torch.Generator | None = None, label_smoothing: float = 0.0) -> dict[str, torch.Tensor]:
+        """Training loss for target token grids (B, T, D): sample r per sample, mask with
+        ``mask_scheme`` ("2d", "1d" or "1d_matched"), L = (L_mask + lam L_unroll) / (1 + lam).
+
+        The backbone runs once; both passes of the step-unroll loss reuse its states.
+        """
+        cfg = self.expert.config
+        b = targets.shape[0]
+        mask = make_mask(mask_scheme, b, cfg.T, cfg.D, sample_mask_ratio(b, generator), generator).to(targets.device)
+        condition = self.expert.condition(self.backbone(batch))
+        losses = ts_mask_loss(lambda tokens: self.expert(tokens, condition), targets, mask, self.mask_id, lam,
+                              num_iters, valid, generator, label_smoothing)
+        losses["mask"] = mask
+        return losses
+
+    def parameter_counts(self) -> dict[str, int]:
+        """Trainable parameters per part: backbone, expert, total."""
+        def count(module: nn.Module) -> int:
+            return sum(p.numel() for p in module.parameters() if p.requires_grad)
+        return {"backbone": count(self.backbone), "expert": count(self.expert), "total": count(self)}

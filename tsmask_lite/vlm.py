@@ -1,0 +1,215 @@
+r"""The lite VLM: a small backbone with the paper's shape, trained from scratch (Sec. "Multimodal VLM encoding").
+
+At each step the paper's VLM reads :math:`(I^v_t, I^g_t, \mathcal{L}_t, AQ_t)`: a third-view image, a
+gripper (wrist) image, the instruction and learnable Action Query tokens, and returns the hidden
+states of all L layers, :math:`\mathbf{H} = \{H^{(l)}\}_{l=1}^{L}`. The paper fuses DINOv2 and SigLIP
+features per image with an MLP projector into a Qwen2.5-0.5B. Here, at small scale:
+
+* each camera image goes through two small CNN branches (a 3x3 conv stack and an 8x8 patchifier,
+  standing in for the paper's two vision encoders), concatenated per patch and projected by an MLP;
+* **deviation from the paper:** the CNN branches are FiLM-conditioned on the instruction and the
+  pooled instruction embedding is added to every token (``film=True``). A 0.5B language model fuses
+  language and vision by attention; a tiny model trained from scratch learned to ignore the
+  instruction without this (DESIGN.md section 7). ``film=False`` turns it off for comparison;
+* the instruction is embedded word by word (``instruction.WordTokenizer``), proprioception is one
+  token, the Action Queries are appended, and L bidirectional transformer layers follow.
+
+Any backbone that returns a ``BackboneOutput`` (per-layer states plus which positions are task
+tokens and which are AQ tokens) can condition the action expert, so a pretrained model can be
+plugged in later without touching the expert.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Protocol, runtime_checkable
+
+import torch
+from torch import nn
+
+
+@dataclass
+class BackboneOutput:
+    """What the action expert needs from a backbone.
+
+    ``hidden_states``: one (B, N, width) tensor per transformer layer (layer 1 first; not the
+    embeddings). ``task_index``: positions of the task tokens (vision and instruction).
+    ``aq_index``: positions of the AQ stream (Action Queries, plus the proprioception token).
+    ``padding``: (B, N) bool, True at padded positions, which get no attention.
+    """
+
+    hidden_states: list[torch.Tensor]
+    task_index: torch.Tensor
+    aq_index: torch.Tensor
+    padding: torch.Tensor
+
+    @property
+    def num_layers(self) -> int:
+        """L, the number of layers whose states are returned."""
+        return len(self.hidden_states)
+
+
+@runtime_checkable
+class Backbone(Protocol):
+    """The interface the action expert relies on: a width, a layer count, and per-layer states."""
+
+    width: int
+    num_layers: int
+
+    def __call__(self, batch: dict[str, torch.Tensor]) -> BackboneOutput: ...
+
+
+@dataclass
+class VLMConfig:
+    """Sizes of the lite VLM; JSON-serialisable with ``dataclasses.asdict``."""
+
+    vocab_size: int
+    max_words: int = 16
+    cameras: tuple[str, ...] = ("front", "wrist")
+    image_size: int = 64
+    image_grid: int = 2            # patch tokens per camera: image_grid ** 2
+    channels: int = 32
+    proprio_dim: int = 0           # 0: no proprioception token
+    width: int = 128
+    num_layers: int = 3
+    num_heads: int = 4
+    num_action_queries: int = 4
+    film: bool = True
+    dropout: float = 0.0
+
+    def to_dict(self) -> dict:
+        """Plain dict (cameras as a list)."""
+        data = asdict(self)
+        data["cameras"] = list(self.cameras)
+        return data
+
+
+class FiLM(nn.Module):
+    """Feature-wise linear modulation: x * (1 + gamma(c)) + beta(c), starting at the identity."""
+
+    def __init__(self, cond_width: int, channels: int) -> None:
+        super().__init__()
+        self.proj = nn.Linear(cond_width, 2 * channels)
+        nn.init.zeros_(self.proj.weight)
+        nn.init.zeros_(self.proj.bias)
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """Modulate feature maps x (B, C, H, W) by the condition vector cond (B, cond_width)."""
+        gamma, beta = self.proj(cond)[:, :, None, None].chunk(2, dim=1)
+        return x * (1 + gamma) + beta
+
+
+class TwinImageEncoder(nn.Module):
+    """Two small CNN branches per image, fused per patch by an MLP projector into the model width."""
+
+    def __init__(self, config: VLMConfig) -> None:
+        super().__init__()
+        c, w = config.channels, config.width
+        self.film = config.film
+        self.conv_stack = nn.ModuleList([nn.Conv2d(3, c, 3, 2, 1), nn.Conv2d(c, c, 3, 2, 1), nn.Conv2d(c, c, 3, 2, 1)])
+        self.patchify = nn.ModuleList([nn.Conv2d(3, c, 8, 8), nn.Conv2d(c, c, 1)])
+        self.films = nn.ModuleList([FiLM(w, c) for _ in range(len(self.conv_stack) + len(self.patchify))])
+        self.pool = nn.AdaptiveAvgPool2d(config.image_grid)
+        self.projector = nn.Sequential(nn.Linear(2 * c, w), nn.GELU(), nn.Linear(w, w))
+
+    def _branch(self, layers: nn.ModuleList, films, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        for conv, film in zip(layers, films):
+            x = conv(x)
+            x = nn.functional.gelu(film(x, cond) if self.film else x)
+        return self.pool(x)
+
+    def forward(self, image: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """Images (B, 3, H, W) in [0, 1] and instruction vectors (B, width) to tokens (B, grid^2, width)."""
+        n = len(self.conv_stack)
+        a = self._branch(self.conv_stack, self.films[:n], image, cond)
+        b = self._branch(self.patchify, self.films[n:], image, cond)
+        features = torch.cat([a, b], dim=1).flatten(2).transpose(1, 2)   # (B, grid^2, 2c)
+        return self.projector(features)
+
+
+def _as_float_image(image: torch.Tensor, name: str, size: int) -> torch.Tensor:
+    if image.dim() != 4 or image.shape[1] != 3 or image.shape[2:] != (size, size):
+        raise ValueError(f"camera {name!r}: expected images (batch, 3, {size}, {size}), got {tuple(image.shape)}")
+    if image.dtype == torch.uint8:
+        return image.float() / 255.0
+    if not image.is_floating_point():
+        raise TypeError(f"camera {name!r}: images must be uint8 or float in [0, 1], got {image.dtype}")
+    return image
+
+
+class LiteVLM(nn.Module):
+    """The course's small VLM backbone; ``forward(batch)`` returns every layer's states.
+
+    ``batch`` holds one (B, 3, H, W) image per camera name (uint8, or float in [0, 1]),
+    ``instruction_ids`` (B, max_words), ``instruction_padding`` (B, max_words) and, when
+    ``proprio_dim > 0``, ``proprio`` (B, proprio_dim). Token order: camera patches, words,
+    proprioception, Action Queries.
+    """
+
+    def __init__(self, config: VLMConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.width, self.num_layers = config.width, config.num_layers
+        w = config.width
+        self.word_embedding = nn.Embedding(config.vocab_size, w)
+        self.image_encoder = TwinImageEncoder(config) if config.cameras else None
+        self.camera_embedding = nn.Parameter(torch.zeros(len(config.cameras), 1, w))
+        self.proprio_proj = nn.Linear(config.proprio_dim, w) if config.proprio_dim else None
+        self.action_queries = nn.Parameter(torch.randn(config.num_action_queries, w) * 0.02)
+        n_image = len(config.cameras) * config.image_grid ** 2
+        n_proprio = 1 if config.proprio_dim else 0
+        self.num_tokens = n_image + config.max_words + n_proprio + config.num_action_queries
+        self.position_embedding = nn.Parameter(torch.randn(self.num_tokens, w) * 0.02)
+        self.layers = nn.ModuleList([
+            nn.TransformerEncoderLayer(w, config.num_heads, 4 * w, config.dropout, activation="gelu",
+                                       batch_first=True, norm_first=True)
+            for _ in range(config.num_layers)
+        ])
+        n_task = n_image + config.max_words
+        self.register_buffer("task_index", torch.arange(n_task), persistent=False)
+        self.register_buffer("aq_index", torch.arange(n_task, self.num_tokens), persistent=False)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> BackboneOutput:
+        """Encode one observation batch; see the class docstring for the keys."""
+        cfg = self.config
+        for key in ("instruction_ids", "instruction_padding", *cfg.cameras, *(("proprio",) if cfg.proprio_dim else ())):
+            if key not in batch:
+                raise KeyError(f"observation batch lacks {key!r} (has {sorted(batch)})")
+        ids, word_pad = batch["instruction_ids"], batch["instruction_padding"]
+        if ids.dim() != 2 or ids.shape[1] != cfg.max_words or word_pad.shape != ids.shape:
+            raise ValueError(f"instruction_ids and instruction_padding must be (batch, {cfg.max_words}), got "
+                             f"{tuple(ids.shape)} and {tuple(word_pad.shape)}")
+        if ids.numel() and (ids.min() < 0 or ids.max() >= cfg.vocab_size):
+            raise ValueError(f"instruction ids must lie in [0, {cfg.vocab_size})")
+        b = ids.shape[0]
+        words = self.word_embedding(ids)                                        # (B, W, w)
+        keep = (~word_pad).unsqueeze(-1).float()
+        sentence = (words * keep).sum(1) / keep.sum(1).clamp(min=1)              # pooled instruction
+        parts, padding = [], []
+        for k, name in enumerate(cfg.cameras):
+            image = _as_float_image(batch[name], name, cfg.image_size)
+            if image.shape[0] != b:
+                raise ValueError(f"camera {name!r} has batch {image.shape[0]}, the instruction {b}")
+            parts.append(self.image_encoder(image, sentence) + self.camera_embedding[k])
+            padding.append(torch.zeros(b, cfg.image_grid ** 2, dtype=torch.bool, device=ids.device))
+        parts.append(words)
+        padding.append(word_pad)
+        if cfg.proprio_dim:
+            proprio = batch["proprio"]
+            if proprio.shape != (b, cfg.proprio_dim):
+                raise ValueError(f"proprio must be (batch, {cfg.proprio_dim}), got {tuple(proprio.shape)}")
+            if not torch.isfinite(proprio).all():
+                raise ValueError("proprio contains NaN or inf")
+            parts.append(self.proprio_proj(proprio.float()).unsqueeze(1))
+            padding.append(torch.zeros(b, 1, dtype=torch.bool, device=ids.device))
+        parts.append(self.action_queries.expand(b, -1, -1))
+        padding.append(torch.zeros(b, cfg.num_action_queries, dtype=torch.bool, device=ids.device))
+        x = torch.cat(parts, dim=1) + self.position_embedding
+        if cfg.film:
+            x = x + sentence.unsqueeze(1)
+        pad = torch.cat(padding, dim=1)
+        hidden = []
+        for layer in self.layers:
+            x = layer(x, src_key_padding_mask=pad)
+            hidden.append(x)
+        return BackboneOutput(hidden, self.task_index, self.aq_index, pad)
