@@ -16,6 +16,7 @@ dependencies:
       - matplotlib>=3.8
       - opencv-python-headless>=4.9
       - tqdm>=4.66
+      - safetensors>=0.4
       - jupyterlab>=4.0
       - ipykernel>=6.25
       - pytest>=8.0

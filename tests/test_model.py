@@ -68,7 +68,7 @@ def test_expert_logits_and_layer_alignment():
     logits = model.expert(tokens, model.expert.condition(out))
     assert logits.shape == (3, 4, 3, 256)
     # layer-aligned: perturbing VLM layer 1 changes the output; with last-layer conditioning it does not
-    perturbed = BackboneOutput([out.hidden_states[0] + 1.0, out.hidden_states[1]], out.task_index, out.aq_index, out.padding)
+    perturbed = BackboneOutput([out.hidden_states[0] + torch.randn_like(out.hidden_states[0]), out.hidden_states[1]], out.task_index, out.aq_index, out.padding)
     assert not torch.allclose(model.expert(tokens, model.expert.condition(perturbed)), logits)
     last, _ = tiny_model(layers=2, layer_aligned=False)
     base = last.expert(tokens, last.expert.condition(out))
@@ -123,8 +123,10 @@ def test_loss_trains_everything_including_the_gate():
     assert all(b.attn.gate.grad is not None and b.attn.gate.grad.abs() > 0 for b in model.expert.blocks)
     assert model.backbone.action_queries.grad.abs().sum() > 0
     assert model.backbone.image_encoder.conv_stack[0].weight.grad.abs().sum() > 0
-    counts = model.parameter_counts()
+    counts = model.parameter_counts(detail=True)
     assert counts["total"] == counts["backbone"] + counts["expert"] > 0
+    for part in ("backbone", "expert"):
+        assert sum(v for k, v in counts.items() if k.startswith(part + ".")) == counts[part]
 
 
 def test_model_rejects_mismatched_parts():

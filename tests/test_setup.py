@@ -132,6 +132,10 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.expert": {"tsmask_lite.bridge", "tsmask_lite.vlm"},
     "tsmask_lite.model": {"tsmask_lite.decoding", "tsmask_lite.expert", "tsmask_lite.losses",
                           "tsmask_lite.masking", "tsmask_lite.vlm"},
+    "tsmask_lite.timing": set(),
+    "tsmask_lite.checkpoint": set(),
+    "tsmask_lite.toy_task": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
+                             "tsmask_lite.model", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
 }
 
 

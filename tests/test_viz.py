@@ -49,3 +49,17 @@ def test_bad_shapes():
     with pytest.raises(ValueError, match="one title per mask"):
         viz.plot_mask_row([np.zeros((2, 2))], ["a", "b"])
     plt.close("all")
+
+
+def test_attention_and_layer_alignment_drawings():
+    alpha = torch.softmax(torch.randn(6, 10), -1)
+    ax = viz.plot_attention(alpha, {"self": 6, "AQ": 1, "task": 3})
+    assert ax.images[0].get_array().shape == (6, 10)
+    assert [t.get_text() for t in ax.texts] == ["self (6)", "AQ (1)", "task (3)"]
+    with pytest.raises(ValueError, match="blocks"):
+        viz.plot_attention(alpha, {"self": 6, "task": 3})
+    aligned = viz.draw_layer_alignment(3, aligned=True)
+    last = viz.draw_layer_alignment(3, aligned=False)
+    ends = lambda ax: sorted(round(p._posA_posB[0][1], 2) for p in ax.patches if hasattr(p, "_posA_posB"))  # noqa: E731
+    assert len(set(ends(aligned))) == 3 and len(set(ends(last))) == 1
+    plt.close("all")

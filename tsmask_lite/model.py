@@ -80,8 +80,17 @@ class TSMaskModel(nn.Module):
         losses["mask"] = mask
         return losses
 
-    def parameter_counts(self) -> dict[str, int]:
-        """Trainable parameters per part: backbone, expert, total."""
-        def count(module: nn.Module) -> int:
-            return sum(p.numel() for p in module.parameters() if p.requires_grad)
-        return {"backbone": count(self.backbone), "expert": count(self.expert), "total": count(self)}
+    def parameter_counts(self, detail: bool = False) -> dict[str, int]:
+        """Trainable parameters: backbone, expert and total; with ``detail`` also per named part
+        ("backbone.image_encoder", "expert.blocks", ...)."""
+        def count(params) -> int:
+            return sum(p.numel() for p in params if p.requires_grad)
+        counts = {"backbone": count(self.backbone.parameters()), "expert": count(self.expert.parameters()),
+                  "total": count(self.parameters())}
+        if detail:
+            for part, module in (("backbone", self.backbone), ("expert", self.expert)):
+                for name, child in module.named_children():
+                    counts[f"{part}.{name}"] = count(child.parameters())
+                for name, param in module.named_parameters(recurse=False):
+                    counts[f"{part}.{name}"] = count([param])
+        return counts

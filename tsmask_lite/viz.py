@@ -200,3 +200,41 @@ def draw_course_map(steps: Sequence[tuple[str, str]], ax: Axes | None = None, pe
     ax.set_axis_off()
     ax.set_title("Course map: each notebook builds on the one before", fontsize=10)
     return ax
+
+
+def plot_attention(alpha: np.ndarray | torch.Tensor, block_sizes: Mapping[str, int], ax: Axes | None = None,
+                   title: str = "", query_label: str = "action token (query)") -> Axes:
+    """Heat map of attention weights (queries, keys), keys split into labelled blocks (self, AQ, task)."""
+    a = _to_numpy(alpha)
+    if a.ndim != 2 or a.shape[1] != sum(block_sizes.values()):
+        raise ValueError(f"alpha must be (queries, {sum(block_sizes.values())}) for blocks {dict(block_sizes)}, got {a.shape}")
+    ax = ax if ax is not None else plt.subplots(figsize=(8, 4))[1]
+    image = ax.imshow(a, aspect="auto", cmap="viridis", interpolation="nearest")
+    plt.colorbar(image, ax=ax, fraction=0.03, label="attention weight")
+    start = 0
+    for name, size in block_sizes.items():
+        if start:
+            ax.axvline(start - 0.5, color="white", lw=2)
+        ax.text(start + size / 2 - 0.5, -1.2, f"{name} ({size})", ha="center", va="bottom", fontsize=8)
+        start += size
+    ax.set_xlabel("key")
+    ax.set_ylabel(query_label)
+    ax.set_title(title, fontsize=10, pad=16)
+    return ax
+
+
+def draw_layer_alignment(num_layers: int, aligned: bool, ax: Axes | None = None) -> Axes:
+    """Which VLM layer conditions which expert block: layer-aligned (block l reads layer l) or
+    last-layer-only (every block reads layer L), the ablation the paper's bridge argues against."""
+    ax = ax if ax is not None else plt.subplots(figsize=(4, 3.5))[1]
+    c = OKABE_ITO
+    for k in range(num_layers):
+        _box(ax, (0.0, k), 1.4, 0.7, f"VLM layer {k + 1}", c["green"])
+        _box(ax, (2.6, k), 1.6, 0.7, f"expert block {k + 1}", c["orange"])
+        source = k if aligned else num_layers - 1
+        _arrow(ax, (1.4, source + 0.35), (2.6, k + 0.35), c["vermillion"])
+    ax.set_xlim(-0.1, 4.3)
+    ax.set_ylim(-0.2, num_layers)
+    ax.set_axis_off()
+    ax.set_title("layer-aligned (the paper)" if aligned else "last layer only (ablation)", fontsize=10)
+    return ax

@@ -1,0 +1,80 @@
+"""Checkpoints (safetensors + JSON, atomic, clear errors), timing, and the toy task of notebook 04."""
+
+import json
+
+import pytest
+import torch
+
+from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
+from tsmask_lite.timing import median_ms
+from tsmask_lite.toy_task import (TOY_INSTRUCTIONS, ToyTrajectoryTask, evaluate_toy_model, load_toy_model,
+                                  make_toy_model, save_toy_model, train_toy_model)
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    path = save_checkpoint(tmp_path / "sub" / "a.safetensors", {"w": torch.arange(6.0).view(2, 3)}, {"steps": 3})
+    state, meta = load_checkpoint(path)
+    assert torch.equal(state["w"], torch.arange(6.0).view(2, 3)) and meta == {"steps": 3}
+    assert [p.name for p in path.parent.iterdir()] == ["a.safetensors"], "no temporary file left behind"
+    truncated = tmp_path / "truncated.safetensors"
+    truncated.write_bytes(path.read_bytes()[:40])
+    with pytest.raises(ValueError, match="truncated.safetensors is corrupt"):
+        load_checkpoint(truncated)
+    pickle = tmp_path / "pickle.safetensors"
+    torch.save({"w": torch.ones(1)}, pickle)
+    with pytest.raises(ValueError, match="pickle.safetensors is corrupt or not a safetensors file"):
+        load_checkpoint(pickle)
+    with pytest.raises(FileNotFoundError, match="missing.safetensors"):
+        load_checkpoint(tmp_path / "missing.safetensors")
+    with pytest.raises(TypeError):
+        save_checkpoint(tmp_path / "b.safetensors", {"w": torch.ones(1)}, {"bad": object()})
+    assert not (tmp_path / "b.safetensors").exists()
+
+
+def test_median_ms_restores_threads():
+    before = torch.get_num_threads()
+    t = median_ms(lambda: sum(range(1000)), repeats=5, threads=1)
+    assert t["p10"] <= t["median"] <= t["p90"] and t["repeats"] == 5
+    assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="repeats"):
+        median_ms(lambda: None, repeats=0)
+
+
+def test_toy_task_samples():
+    task = ToyTrajectoryTask(T=8)
+    data = task.sample(200, torch.Generator().manual_seed(0))
+    assert data.actions.shape == (200, 8, 3) and data.actions.abs().max() <= 1
+    assert data.tokens.dtype == torch.long and data.modes.shape == (200, 2, 8, 3)
+    # the data's chunk is one of its two modes; the modes differ only where the direction is open
+    is_mode = (data.modes - data.actions[:, None]).abs().amax(dim=(2, 3)) < 1e-6
+    assert is_mode.any(dim=1).all()
+    open_direction = (data.family == 0) | (data.family == 2)
+    differ = (data.modes[:, 0] - data.modes[:, 1]).abs().amax(dim=(1, 2)) > 1e-3
+    assert torch.equal(differ, open_direction)
+    # "move to the centre" ends at the centre; the third dimension follows the radius
+    centre = data.family == 3
+    assert data.actions[centre, -1, :2].abs().max() < 1e-6
+    radius = data.actions[..., :2].norm(dim=-1)
+    torch.testing.assert_close(data.actions[..., 2], 2 * radius - 1, atol=1e-5, rtol=0)
+    again = task.sample(200, torch.Generator().manual_seed(0))
+    assert torch.equal(again.tokens, data.tokens)
+    assert len(set(TOY_INSTRUCTIONS)) == 4
+
+
+def test_toy_training_lowers_the_loss_and_checkpoints_round_trip(tmp_path):
+    task = ToyTrajectoryTask(T=4)
+    model = make_toy_model(task, width=32, num_layers=2, seed=0)
+    losses = train_toy_model(model, task, steps=40, batch_size=32, lr=3e-3, seed=0)
+    assert sum(losses[-10:]) / 10 < sum(losses[:10]) / 10 - 0.3
+    data = task.sample(64, torch.Generator().manual_seed(5))
+    scores = evaluate_toy_model(model, task, data, num_iters=4, seed=1)
+    assert set(scores) == {"token_accuracy", "within_2_bins", "mae", "coherent"}
+    path = save_toy_model(tmp_path / "toy.safetensors", model, task, {"steps": 40})
+    loaded, loaded_task, info = load_toy_model(path)
+    assert info == {"steps": 40} and loaded_task.T == 4
+    assert evaluate_toy_model(loaded, loaded_task, data, num_iters=4, seed=1) == scores
+    broken = tmp_path / "broken.safetensors"
+    save_checkpoint(broken, model.state_dict(), {"vlm": {}, "expert": {}, "task": {}, "training": {}})
+    with pytest.raises(ValueError, match="does not describe a toy TS-Mask model"):
+        load_toy_model(broken)
+    json.dumps(info)

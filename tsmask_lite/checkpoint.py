@@ -1,0 +1,58 @@
+"""Checkpoints as safetensors weights plus JSON metadata: no pickle, atomic writes, clear errors.
+
+``safetensors`` stores tensors only, so loading a checkpoint cannot run arbitrary code (a
+``torch.load`` of a pickle can). The metadata (configs, vocabulary, the command that made it) is a
+JSON string in the file's header. Writes go to a temporary file in the same folder, then
+``os.replace``, so an interrupted save never leaves a half-written checkpoint behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file
+
+_META_KEY = "tsmask_lite"
+
+
+def save_checkpoint(path: str | Path, state_dict: dict[str, torch.Tensor], metadata: dict[str, Any]) -> Path:
+    """Write ``state_dict`` and JSON-serialisable ``metadata`` to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
+    header = {_META_KEY: json.dumps(metadata, sort_keys=True)}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata=header)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Read (state_dict, metadata); a missing, truncated or foreign file is an error naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        tensors = load_file(path)
+        with safe_open(path, framework="pt") as f:
+            header = f.metadata() or {}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ValueError(f"checkpoint {path} is corrupt or not a safetensors file: {exc}") from exc
+    if _META_KEY not in header:
+        raise ValueError(f"checkpoint {path} has no tsmask_lite metadata (not written by save_checkpoint?)")
+    try:
+        metadata = json.loads(header[_META_KEY])
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"checkpoint {path} has unreadable metadata: {exc}") from exc
+    return tensors, metadata
