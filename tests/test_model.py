@@ -135,3 +135,4 @@ def test_model_rejects_mismatched_parts():
     from tsmask_lite.model import TSMaskModel
     with pytest.raises(ValueError, match="one block per layer"):
         TSMaskModel(a.backbone, b.expert)
+

@@ -56,6 +56,8 @@ def test_toy_task_samples():
     assert data.actions[centre, -1, :2].abs().max() < 1e-6
     radius = data.actions[..., :2].norm(dim=-1)
     torch.testing.assert_close(data.actions[..., 2], 2 * radius - 1, atol=1e-5, rtol=0)
+    part = data.subset(centre)
+    assert torch.equal(part.tokens, data.tokens[centre]) and torch.equal(part.inputs["proprio"], data.inputs["proprio"][centre])
     again = task.sample(200, torch.Generator().manual_seed(0))
     assert torch.equal(again.tokens, data.tokens)
     assert len(set(TOY_INSTRUCTIONS)) == 4

@@ -63,3 +63,19 @@ def test_attention_and_layer_alignment_drawings():
     ends = lambda ax: sorted(round(p._posA_posB[0][1], 2) for p in ax.patches if hasattr(p, "_posA_posB"))  # noqa: E731
     assert len(set(ends(aligned))) == 3 and len(set(ends(last))) == 1
     plt.close("all")
+
+
+def test_decode_history_plot():
+    from tsmask_lite.decoding import remask_decode
+    table = torch.randn(4, 3, 256)
+    _, history = remask_decode(lambda t, m: table.expand(2, -1, -1, -1), 2, 4, 3, 4, return_history=True,
+                               generator=torch.Generator().manual_seed(0))
+    fig, axes = viz.plot_decode_history(history, index=1)
+    assert axes.shape == (2, 4)
+    first = axes[0, 0].images[0].get_array()
+    assert (first == 2).sum() == int(history[0].mask[1].sum()) and (first == 0).sum() == 0
+    last = axes[0, 3].images[0].get_array()
+    assert (last == 2).sum() == 0 and (last == 0).sum() == int((~history[3].filled[1]).sum())
+    with pytest.raises(ValueError, match="empty"):
+        viz.plot_decode_history([])
+    plt.close("all")

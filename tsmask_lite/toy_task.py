@@ -48,6 +48,11 @@ class ToyBatch:
     family: torch.Tensor
     modes: torch.Tensor
 
+    def subset(self, select: torch.Tensor) -> "ToyBatch":
+        """The samples picked by a bool (B,) tensor or an index tensor."""
+        return ToyBatch({k: v[select] for k, v in self.inputs.items()}, self.actions[select], self.tokens[select],
+                        self.family[select], self.modes[select])
+
 
 class ToyTrajectoryTask:
     """Samples (instruction, start point) -> T x 3 action chunks; ``sample(n, generator)``."""
@@ -205,3 +210,27 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def mode_agreement(decoded: torch.Tensor, modes: torch.Tensor) -> torch.Tensor:
+    """Per chunk, the share of its values (where the two modes differ by > 0.1) that lie closer to
+    the chunk's majority mode: 1 = one mode throughout, about 0.5 = the modes mixed at random."""
+    closer_first = (decoded - modes[:, 0]).abs() < (decoded - modes[:, 1]).abs()
+    differ = (modes[:, 0] - modes[:, 1]).abs() > 0.1
+    share = (closer_first & differ).flatten(1).sum(1) / differ.flatten(1).sum(1).clamp(min=1)
+    return torch.maximum(share, 1 - share)
+
+
+@torch.no_grad()
+def follows_revealed_mode(model: TSMaskModel, task: ToyTrajectoryTask, data: ToyBatch, reveal_frames: int) -> float:
+    """Show the model the first ``reveal_frames`` frames of mode 0 and predict the rest in one greedy
+    pass: the share of chunks whose prediction lies closer to mode 0 than to mode 1. About 0.5 means
+    the revealed tokens are ignored; 1 means the model continues the mode it was shown."""
+    if not 0 <= reveal_frames < task.T:
+        raise ValueError(f"reveal_frames must lie in [0, {task.T}), got {reveal_frames}")
+    first_mode = task.tokenizer.encode(data.modes[:, 0])
+    tokens = torch.full_like(first_mode, model.mask_id)
+    tokens[:, :reveal_frames] = first_mode[:, :reveal_frames]
+    predicted = task.tokenizer.decode(model.logits(data.inputs, tokens).argmax(-1))[:, reveal_frames:]
+    error = [(predicted - data.modes[:, m, reveal_frames:]).abs().mean(dim=(1, 2)) for m in (0, 1)]
+    return (error[0] < error[1]).float().mean().item()

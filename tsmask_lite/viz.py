@@ -238,3 +238,40 @@ def draw_layer_alignment(num_layers: int, aligned: bool, ax: Axes | None = None)
     ax.set_axis_off()
     ax.set_title("layer-aligned (the paper)" if aligned else "last layer only (ablation)", fontsize=10)
     return ax
+
+
+_DECODE_CMAP = ListedColormap([OKABE_ITO["grey"], OKABE_ITO["green"], OKABE_ITO["orange"]])
+
+
+def plot_decode_history(history: Sequence, index: int = 0, title: str = "") -> tuple[Figure, np.ndarray]:
+    """ReMask iteration by iteration for one sample: which tokens were fixed before, fixed now or
+    re-masked (top row), and the confidence of each token filled at that iteration (bottom row).
+
+    ``history`` is the list of ``DecodeStep`` from ``remask_decode(..., return_history=True)``.
+    """
+    if not history:
+        raise ValueError("history is empty")
+    n = len(history)
+    T, D = history[0].mask.shape[1:]
+    fig, axes = plt.subplots(2, n, figsize=(1.5 + n * (0.18 * T + 0.35), 2 * (0.2 * D + 0.9)), squeeze=False)
+    top = max(max(float(step.confidence[index].max()) for step in history), 0.05)
+    for i, step in enumerate(history):
+        filled, masked = _to_numpy(step.filled[index]), _to_numpy(step.mask[index])
+        cats = np.where(~filled, 0, np.where(masked, 2, 1))
+        axes[0, i].imshow(cats.T, cmap=_DECODE_CMAP, vmin=0, vmax=2, origin="lower")
+        axes[0, i].set_title(f"i={i + 1}: {int(masked.sum())}\nre-masked", fontsize=8)
+        conf = np.where(filled, _to_numpy(step.confidence[index]), np.nan)
+        im = axes[1, i].imshow(conf.T, cmap="viridis", vmin=0, vmax=top, origin="lower")
+        for ax in axes[:, i]:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    axes[0, 0].set_ylabel("dimension d")
+    axes[1, 0].set_ylabel("confidence")
+    for ax in axes[1]:
+        ax.set_xlabel("time t", fontsize=8)
+    handles = [Patch(color=OKABE_ITO["grey"], label="fixed earlier"), Patch(color=OKABE_ITO["green"], label="fixed now"),
+               Patch(color=OKABE_ITO["orange"], label="re-masked")]
+    fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False, ncol=3)
+    fig.colorbar(im, ax=axes[1].tolist(), fraction=0.02, label="p(chosen token)")
+    fig.suptitle(title, fontsize=10, x=0.4)
+    return fig, axes
