@@ -134,6 +134,13 @@ ALLOWED_IMPORTS = {
                           "tsmask_lite.masking", "tsmask_lite.vlm"},
     "tsmask_lite.timing": set(),
     "tsmask_lite.checkpoint": set(),
+    "tsmask_lite.envs": {"tsmask_lite.envs.tasks"},
+    "tsmask_lite.envs.arena": set(),
+    "tsmask_lite.envs.robot": set(),
+    "tsmask_lite.envs.props": set(),
+    "tsmask_lite.envs.tasks": {"tsmask_lite.envs.arena", "tsmask_lite.envs.props", "tsmask_lite.envs.robot"},
+    "tsmask_lite.envs.experts": {"tsmask_lite.envs.props", "tsmask_lite.envs.tasks"},
+    "tsmask_lite.collect": {"tsmask_lite.runtime", "tsmask_lite.envs", "tsmask_lite.envs.experts"},
     "tsmask_lite.toy_task": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
                              "tsmask_lite.model", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
 }

@@ -1,0 +1,78 @@
+"""LIBERO-mini task suites in dm-control: names, observations, actions, success, experts."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from tsmask_lite.envs import SUITES, list_tasks, make  # noqa: E402
+from tsmask_lite.envs.experts import ScriptedExpert, run_expert  # noqa: E402
+from tsmask_lite.envs.tasks import ACTION_DIM, PROPRIO_DIM, TASKS  # noqa: E402
+
+
+def test_suites_and_names():
+    names = list_tasks()
+    assert len(names) == 12 and len(set(names)) == 12
+    for suite in SUITES:
+        assert len(list_tasks(suite)) >= 3 and all(n.startswith(suite + "/") for n in list_tasks(suite))
+    assert all(len(TASKS[n].stages) == 2 for n in list_tasks("long")), "long tasks have two stages"
+    assert len({TASKS[n].instruction for n in names}) == 12, "every task has its own instruction"
+    with pytest.raises(ValueError, match="unknown task 'object/purple'.*spatial/left_cube_in_bin"):
+        make("object/purple")
+    with pytest.raises(ValueError, match="unknown suite"):
+        list_tasks("kitchen")
+
+
+def test_observations_actions_and_determinism():
+    env = make("object/red_cube_in_bin", seed=3)
+    first = env.reset().observation
+    assert first["front"].shape == (64, 64, 3) and first["front"].dtype == np.uint8
+    assert first["wrist"].shape == (64, 64, 3) and first["front"].std() > 5
+    assert first["proprio"].shape == (PROPRIO_DIM,)
+    spec = env.action_spec()
+    assert spec.shape == (ACTION_DIM,) and np.all(spec.minimum == -1) and np.all(spec.maximum == 1)
+    again = make("object/red_cube_in_bin", seed=3).reset().observation
+    other = make("object/red_cube_in_bin", seed=4).reset().observation
+    assert np.array_equal(first["front"], again["front"]), "same seed, same layout"
+    assert not np.array_equal(first["front"], other["front"])
+    z0 = first["proprio"][2]
+    for _ in range(5):
+        ts = env.step(np.array([0.0, 0.0, -1.0, 0.0]))
+    assert ts.observation["proprio"][2] < z0 - 0.05, "dz < 0 moves the hand down"
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match=r"shape \(4,\)"):
+        env.step(np.zeros(3))
+
+
+def test_not_solved_at_start_and_image_size():
+    env = make("long/red_in_bin_then_blue_on_plate", seed=0, image_size=32)
+    ts = env.reset()
+    assert ts.observation["wrist"].shape == (32, 32, 3)
+    assert not env.task.success(env.physics) and ts.reward in (None, 0.0)
+
+
+@pytest.mark.parametrize("name", list_tasks())
+def test_expert_solves_each_task(name):
+    env = make(name, seed=0)
+    ok, steps = run_expert(env, seed=11)
+    assert ok, f"expert failed {name} on seed 11"
+    assert steps < TASKS[name].time_limit / env.control_timestep()
+
+
+def test_spatial_names_follow_positions():
+    env = make("spatial/left_cube_in_bin", seed=0)
+    env.reset()
+    xs = [env.task.cube_position(env.physics, slot)[0] for slot in ("left", "middle", "right")]
+    assert xs[0] < xs[1] < xs[2]
+
+
+def test_demonstrations_differ_between_seeds():
+    env = make("object/blue_cube_in_bin", seed=0)
+    env.random_state.seed(5)
+    env.reset()
+    a = ScriptedExpert(env.task, np.random.default_rng(1)).act(env.physics)
+    b = ScriptedExpert(env.task, np.random.default_rng(2)).act(env.physics)
+    assert not np.allclose(a, b)
