@@ -31,6 +31,7 @@ def save_checkpoint(path: str | Path, state_dict: dict[str, torch.Tensor], metad
     os.close(fd)
     try:
         save_file(tensors, tmp, metadata=header)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

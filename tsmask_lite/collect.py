@@ -1,9 +1,16 @@
-"""``python -m tsmask_lite.collect``: run the scripted experts on the LIBERO-mini tasks.
+"""``python -m tsmask_lite.collect``: demonstrations from the scripted experts on the LIBERO-mini tasks.
+
+``--out DIR --episodes-per-task N --seed S [--workers K]`` writes one compressed ``.npz`` per episode
+(front and wrist images, proprioception, the expert's actions, instruction, success flag), each
+written atomically, skipping episodes already on disk (so an interrupted run resumes), then
+``manifest.json``: schema version, the normalisation statistics of all actions, the command and
+seed, and the episode list. Demonstrations are DART-style: the executed action is the expert's
+plus Gaussian noise (``--noise``), the recorded label is the expert's clean action, so the data
+show recoveries from small errors with correct labels.
 
 ``--expert-check --episodes-per-task N --seed S --json PATH`` runs every task's expert on N layouts
 (seeds S, S+1, ...) without saving anything and writes
 ``{"tasks": {"suite/task": {"success_rate": ..., "episodes": N, "mean_steps": ...}}, ...}``.
-Writing demonstration datasets is not built yet (issue 4, part 3).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ def _write_json_atomic(path: Path, data: dict) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     with os.fdopen(fd, "w") as f:
         json.dump(data, f, indent=1)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 
@@ -46,30 +54,143 @@ def expert_check(tasks: list[str], episodes: int, seed: int) -> dict:
             "command": "python -m tsmask_lite.collect " + " ".join(sys.argv[1:])}
 
 
+def episode_seed(seed: int, task_index: int, episode: int) -> int:
+    """The layout seed of episode ``episode`` of the ``task_index``-th task (distinct across tasks)."""
+    return seed + 100_000 * task_index + episode
+
+
+def episode_path(out: Path, task: str, episode: int) -> Path:
+    """Where one episode's file lives: ``out/episodes/suite__task__0007.npz``."""
+    return out / "episodes" / f"{task.replace('/', '__')}__{episode:04d}.npz"
+
+
+def record_episode(env, seed: int, noise: float) -> dict:
+    """One DART-style expert episode: execute expert action + noise, record the clean action."""
+    import numpy as np
+
+    from tsmask_lite.envs.experts import ScriptedExpert
+
+    env.random_state.seed(seed)
+    timestep = env.reset()
+    rng = np.random.default_rng(seed)
+    expert = ScriptedExpert(env.task, rng)
+    frames = {"front": [], "wrist": [], "proprio": [], "actions": []}
+    while not timestep.last():
+        action = expert.act(env.physics)
+        for key in ("front", "wrist", "proprio"):
+            frames[key].append(timestep.observation[key])
+        frames["actions"].append(action.astype(np.float32))
+        executed = action.copy()
+        executed[:3] = np.clip(executed[:3] + rng.normal(0, noise, 3), -1, 1)
+        timestep = env.step(executed)
+    return {"front": np.stack(frames["front"]), "wrist": np.stack(frames["wrist"]),
+            "proprio": np.stack(frames["proprio"]).astype(np.float32), "actions": np.stack(frames["actions"]),
+            "success": np.array(env.task.success(env.physics)), "instruction": np.array(env.task.instruction),
+            "seed": np.array(seed)}
+
+
+def _save_npz_atomic(path: Path, arrays: dict) -> None:
+    import numpy as np
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, **arrays)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _collect_job(job: tuple) -> str:
+    task, index, episode, seed, noise, image_size, out = job
+    from tsmask_lite.envs import make
+
+    path = episode_path(Path(out), task, episode)
+    if not path.exists():
+        env = make(task, seed=seed, image_size=image_size)
+        data = record_episode(env, seed, noise)
+        _save_npz_atomic(path, {**data, "task": __import__("numpy").array(task)})
+    return str(path)
+
+
+def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int = 64,
+            workers: int = 1) -> dict:
+    """Record ``episodes`` demonstrations per task into ``out`` (resuming), then write the manifest."""
+    import numpy as np
+
+    from tsmask_lite.data import SCHEMA_VERSION, load_episode
+    from tsmask_lite.tokenizer import ActionNormalizer
+
+    jobs = [(t, i, k, episode_seed(seed, i, k), noise, image_size, str(out))
+            for i, t in enumerate(tasks) for k in range(episodes)]
+    done = sum(episode_path(out, t, k).exists() for t, _, k, *_ in jobs)
+    bar = tqdm(total=len(jobs), initial=done, desc="episodes")
+    todo = [j for j in jobs if not episode_path(out, j[0], j[2]).exists()]
+    if workers > 1:
+        import multiprocessing as mp
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for _ in pool.imap_unordered(_collect_job, todo):
+                bar.update()
+    else:
+        for job in todo:
+            _collect_job(job)
+            bar.update()
+    bar.close()
+    paths = [episode_path(out, t, k) for t, _, k, *_ in jobs]
+    episodes_meta, actions, instructions = [], [], set()
+    for path in paths:
+        ep = load_episode(path)
+        actions.append(ep["actions"])
+        instructions.add(str(ep["instruction"]))
+        episodes_meta.append({"file": str(path.relative_to(out)), "task": str(ep["task"]), "steps": len(ep["actions"]),
+                              "success": bool(ep["success"]), "seed": int(ep["seed"])})
+    manifest = {"schema_version": SCHEMA_VERSION, "image_size": image_size, "noise": noise, "seed": seed,
+                "episodes_per_task": episodes, "tasks": tasks,
+                "normalizer": ActionNormalizer.fit(np.concatenate(actions), method="quantile").to_dict(),
+                "instructions": sorted(instructions),
+                "command": "python -m tsmask_lite.collect " + " ".join(sys.argv[1:]), "episodes": episodes_meta}
+    _write_json_atomic(out / "manifest.json", manifest)
+    return manifest
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
     parser = argparse.ArgumentParser(prog="python -m tsmask_lite.collect", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--expert-check", action="store_true", required=True,
-                        help="run the experts without saving (the only mode built so far)")
+    parser.add_argument("--expert-check", action="store_true", help="run the experts without saving")
+    parser.add_argument("--out", type=Path, default=None, help="dataset folder (required unless --expert-check)")
     parser.add_argument("--episodes-per-task", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    parser.add_argument("--noise", type=float, default=0.3, help="std of the executed-action noise (DART)")
+    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
     args = parser.parse_args(argv)
     if args.episodes_per_task < 1:
         parser.error("--episodes-per-task must be positive")
+    if not args.expert_check and args.out is None:
+        parser.error("give --out DIR to collect demonstrations, or --expert-check")
     configure_rendering()
     from tsmask_lite.envs import list_tasks
     tasks = args.tasks or list_tasks()
     unknown = [t for t in tasks if t not in list_tasks()]
     if unknown:
         parser.error(f"unknown task(s) {unknown}; valid tasks: {', '.join(list_tasks())}")
-    results = expert_check(tasks, args.episodes_per_task, args.seed)
-    for name, r in results["tasks"].items():
-        print(f"{name:>42}: success {r['success_rate']:.2f} over {r['episodes']} episodes, {r['mean_steps']:.0f} steps")
-    if args.json:
-        _write_json_atomic(args.json, results)
+    if args.expert_check:
+        results = expert_check(tasks, args.episodes_per_task, args.seed)
+        for name, r in results["tasks"].items():
+            print(f"{name:>42}: success {r['success_rate']:.2f} over {r['episodes']} episodes, {r['mean_steps']:.0f} steps")
+        if args.json:
+            _write_json_atomic(args.json, results)
+        return
+    start = time.perf_counter()
+    manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size, args.workers)
+    ok = sum(e["success"] for e in manifest["episodes"])
+    print(f"{len(manifest['episodes'])} episodes ({ok} successful) in {args.out} after {time.perf_counter() - start:.0f} s")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,79 @@
+"""Demonstration collection (atomic files, resume, manifest) and the training-window loader."""
+
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from tsmask_lite.collect import collect, episode_path  # noqa: E402
+from tsmask_lite.data import DemonstrationDataset, load_episode  # noqa: E402
+
+TASK = "object/red_cube_in_bin"
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    collect(out, [TASK], episodes=2, seed=0, noise=0.3)
+    return out
+
+
+def test_collect_writes_episodes_and_manifest(dataset_dir):
+    manifest = json.loads((dataset_dir / "manifest.json").read_text())
+    assert manifest["schema_version"] == 1 and manifest["seed"] == 0 and len(manifest["episodes"]) == 2
+    assert all(e["success"] for e in manifest["episodes"]), "the expert solves these layouts"
+    assert set(manifest["normalizer"]) == {"method", "low", "high"} and len(manifest["normalizer"]["low"]) == 4
+    ep = load_episode(episode_path(dataset_dir, TASK, 0))
+    assert ep["front"].dtype == np.uint8 and ep["front"].shape[1:] == (64, 64, 3)
+    assert len(ep["actions"]) == len(ep["front"]) == len(ep["proprio"])
+    assert str(ep["instruction"]) == "put the red cube in the bin"
+    assert not list((dataset_dir / "episodes").glob("*.tmp*")), "no temporary files left"
+
+
+def test_collect_resumes_without_redoing_work(dataset_dir):
+    path = episode_path(dataset_dir, TASK, 0)
+    before = path.stat().st_mtime_ns
+    path.with_name("gone").write_bytes(b"")  # unrelated file: ignored
+    episode_path(dataset_dir, TASK, 1).unlink()   # as if the run had been killed before episode 1
+    collect(dataset_dir, [TASK], episodes=2, seed=0, noise=0.3)
+    assert path.stat().st_mtime_ns == before, "a finished episode is not recorded again"
+    assert episode_path(dataset_dir, TASK, 1).exists()
+
+
+def test_same_seed_same_data(dataset_dir, tmp_path):
+    collect(tmp_path, [TASK], episodes=1, seed=0, noise=0.3)
+    a, b = load_episode(episode_path(dataset_dir, TASK, 0)), load_episode(episode_path(tmp_path, TASK, 0))
+    assert np.array_equal(a["actions"], b["actions"]) and np.array_equal(a["front"], b["front"])
+
+
+def test_windows_are_normalised_chunks_with_validity(dataset_dir):
+    ds = DemonstrationDataset(dataset_dir, T=8)
+    n0 = len(ds.episodes[0]["actions"])
+    assert len(ds) == sum(len(e["actions"]) for e in ds.episodes)
+    item = ds[0]
+    assert item["actions"].shape == (8, 4) and item["tokens"].dtype == torch.int64
+    assert item["actions"].abs().max() <= 1 and item["valid"].all()
+    assert item["front"].shape == (3, 64, 64) and item["front"].dtype == torch.uint8
+    last = ds[n0 - 1]
+    assert last["valid"].tolist() == [True] + [False] * 7, "padding past the episode end is marked"
+    assert torch.equal(last["actions"][1:], last["actions"][:1].expand(7, -1)), "padded with the last action"
+    assert 0 < ds.chunks_crossing_end() < 0.5
+    words = ds.words.decode(item["instruction_ids"][None])[0]
+    assert words == "put the red cube in the bin"
+
+
+def test_corrupt_files_are_named(dataset_dir, tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(episode_path(dataset_dir, TASK, 0).read_bytes()[:500])
+    with pytest.raises(ValueError, match="bad.npz is corrupt or truncated"):
+        load_episode(bad)
+    partial = tmp_path / "partial.npz"
+    np.savez(partial, actions=np.zeros((3, 4), np.float32))
+    with pytest.raises(ValueError, match="partial.npz lacks"):
+        load_episode(partial)
+    with pytest.raises(ValueError, match="manifest"):
+        DemonstrationDataset(tmp_path)
