@@ -13,6 +13,7 @@ dependencies:
       - mujoco>=3.2
       - dm-control>=1.0.20
       - viser>=1.0
+      - mjviser>=0.0.14
       - matplotlib>=3.8
       - opencv-python-headless>=4.9
       - tqdm>=4.66

@@ -74,9 +74,10 @@ def record_episode(env, seed: int, noise: float) -> dict:
     timestep = env.reset()
     rng = np.random.default_rng(seed)
     expert = ScriptedExpert(env.task, rng)
-    frames = {"front": [], "wrist": [], "proprio": [], "actions": []}
+    frames = {"front": [], "wrist": [], "proprio": [], "actions": [], "qpos": []}
     while not timestep.last():
         action = expert.act(env.physics)
+        frames["qpos"].append(env.physics.data.qpos.copy())
         for key in ("front", "wrist", "proprio"):
             frames[key].append(timestep.observation[key])
         frames["actions"].append(action.astype(np.float32))
@@ -85,6 +86,7 @@ def record_episode(env, seed: int, noise: float) -> dict:
         timestep = env.step(executed)
     return {"front": np.stack(frames["front"]), "wrist": np.stack(frames["wrist"]),
             "proprio": np.stack(frames["proprio"]).astype(np.float32), "actions": np.stack(frames["actions"]),
+            "qpos": np.stack(frames["qpos"]),
             "success": np.array(env.task.success(env.physics)), "instruction": np.array(env.task.instruction),
             "seed": np.array(seed)}
 

@@ -1,7 +1,8 @@
 """Demonstration datasets: episode files, their validation, and training windows (T x D chunks).
 
 An episode file (``.npz``, no pickled objects) holds ``front`` and ``wrist`` (n, H, W, 3) uint8,
-``proprio`` (n, P), ``actions`` (n, D) float32, ``instruction``, ``task``, ``success`` and ``seed``.
+``proprio`` (n, P), ``actions`` (n, D) float32, ``qpos`` (n, nq) (the physics state, for exact
+replay in the viewer), ``instruction``, ``task``, ``success`` and ``seed``.
 ``manifest.json`` beside the ``episodes/`` folder gives the schema version and the normalisation
 statistics. A training window at step t is the observation at t and the next T actions,
 normalised to [-1, 1]; past the episode end the chunk is padded (with the last action) and
@@ -21,7 +22,7 @@ from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
 
 SCHEMA_VERSION = 1
-EPISODE_KEYS = ("front", "wrist", "proprio", "actions", "instruction", "task", "success", "seed")
+EPISODE_KEYS = ("front", "wrist", "proprio", "actions", "qpos", "instruction", "task", "success", "seed")
 
 
 def load_episode(path: str | Path) -> dict[str, np.ndarray]:
@@ -36,7 +37,7 @@ def load_episode(path: str | Path) -> dict[str, np.ndarray]:
     if missing:
         raise ValueError(f"episode file {path} lacks {missing}")
     n = len(data["actions"])
-    if n == 0 or any(len(data[k]) != n for k in ("front", "wrist", "proprio")):
+    if n == 0 or any(len(data[k]) != n for k in ("front", "wrist", "proprio", "qpos")):
         raise ValueError(f"episode file {path}: images, proprio and actions disagree in length or are empty")
     if data["front"].dtype != np.uint8 or data["front"].ndim != 4:
         raise ValueError(f"episode file {path}: images must be uint8 (n, H, W, 3)")
