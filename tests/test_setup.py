@@ -139,6 +139,7 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.envs.robot": set(),
     "tsmask_lite.envs.props": set(),
     "tsmask_lite.envs.tasks": {"tsmask_lite.envs.arena", "tsmask_lite.envs.props", "tsmask_lite.envs.robot"},
+    "tsmask_lite.envs.bench": {"tsmask_lite.runtime", "tsmask_lite.envs"},
     "tsmask_lite.envs.experts": {"tsmask_lite.envs.props", "tsmask_lite.envs.tasks"},
     "tsmask_lite.viewer": {"tsmask_lite.data", "tsmask_lite.envs"},
     "tsmask_lite.data": {"tsmask_lite.instruction", "tsmask_lite.tokenizer"},

@@ -1,0 +1,68 @@
+"""``python -m tsmask_lite.envs.bench --json PATH``: environment steps per second with both cameras.
+
+Runs ``--repeats`` blocks of ``--steps`` random-action steps of one task (both 64 x 64 cameras
+rendered every step, as a policy or the collector sees them) and reports the median rate; MuJoCo
+steps and renders on one core. Also the rate of physics alone and of rendering alone, to show
+where the time goes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tsmask_lite.runtime import configure_rendering
+
+
+def _rate(fn, steps: int, repeats: int) -> float:
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        rates.append(steps / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line entry point."""
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.envs.bench", description=__doc__)
+    parser.add_argument("--task", default="object/red_cube_in_bin")
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    configure_rendering()
+    from tsmask_lite.envs import make
+
+    env = make(args.task, seed=0, image_size=args.image_size)
+    env.reset()
+    rng = np.random.default_rng(0)
+
+    def env_step():
+        if env.step(rng.uniform(-1, 1, 4)).last():
+            env.reset()
+
+    physics = env.physics
+    substeps = round(env.control_timestep() / physics.timestep())
+    result = {
+        "task": args.task, "image_size": args.image_size, "steps": args.steps, "repeats": args.repeats,
+        "env_steps_per_s": _rate(env_step, args.steps, args.repeats),
+        "physics_only_control_steps_per_s": _rate(lambda: [physics.step() for _ in range(substeps)], args.steps, args.repeats),
+        "renders_per_s_one_camera": _rate(lambda: physics.render(args.image_size, args.image_size, camera_id="front"),
+                                          args.steps, args.repeats),
+    }
+    print(json.dumps(result, indent=1))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
