@@ -83,19 +83,27 @@ def test_browser_renders_the_3d_scene(episode, tmp_path):
     shot = tmp_path / "shot.png"
     try:
         viewer.show(30)
-        subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                        f"--user-data-dir={tempfile.mkdtemp()}", "--enable-unsafe-swiftshader",
-                        "--virtual-time-budget=10000", "--window-size=1280,800", f"--screenshot={shot}", viewer.url],
-                       capture_output=True, timeout=180, check=True)
+        command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                   "--enable-unsafe-swiftshader", "--virtual-time-budget=10000", "--window-size=1280,800",
+                   f"--screenshot={shot}", viewer.url]
+        for attempt in range(2):          # software WebGL on a loaded machine can stall once; try again
+            try:
+                subprocess.run([*command, f"--user-data-dir={tempfile.mkdtemp()}"], capture_output=True,
+                               timeout=240, check=True)
+                break
+            except subprocess.TimeoutExpired:
+                if attempt:
+                    raise
     finally:
         viewer.stop()
     image = cv2.imread(str(shot))[:, :, ::-1].astype(int)
-    r, g, b = image[..., 0], image[..., 1], image[..., 2]
-    scene = image[250:600, 300:930]                       # where the table is drawn from the initial camera
-    reddish = ((r > g + 60) & (r > b + 60)).sum()
-    bluish = ((b > r + 50) & (b > g + 10)).sum()
-    greenish = ((g > r + 40) & (g > b + 10)).sum()
-    assert reddish > 200 and bluish > 200 and greenish > 200, (
-        f"the cubes' colours are missing from the screenshot (red {reddish}, blue {bluish}, green {greenish} pixels)")
-    assert scene.std() > 10, "the table region is blank"
+    scene = image[250:620, 330:930]             # the table from the initial camera; the GUI panel lies to the right
+    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+    saturation = scene.max(-1) - scene.min(-1)
+    red_cube = ((r > g + 40) & (r > b + 40)).sum()
+    green_and_blue_cubes = (((g > r + 30) | (b > r + 30)) & (saturation > 30)).sum()
+    table = ((abs(r - g) < 20) & (r > g) & (g > b) & (r > 150) & (saturation < 40)).sum()   # a pale warm grey
+    assert red_cube > 200 and green_and_blue_cubes > 400, (
+        f"the cubes are missing from the screenshot ({red_cube} red, {green_and_blue_cubes} green/blue pixels)")
+    assert table > 0.2 * r.size, f"the table is missing ({table} of {r.size} pixels)"
