@@ -76,3 +76,13 @@ def test_demonstrations_differ_between_seeds():
     a = ScriptedExpert(env.task, np.random.default_rng(1)).act(env.physics)
     b = ScriptedExpert(env.task, np.random.default_rng(2)).act(env.physics)
     assert not np.allclose(a, b)
+
+
+def test_env_bench_writes_its_numbers(tmp_path):
+    import json
+
+    from tsmask_lite.envs.bench import main
+    main(["--steps", "5", "--repeats", "1", "--json", str(tmp_path / "bench.json")])
+    result = json.loads((tmp_path / "bench.json").read_text())
+    assert result["env_steps_per_s"] > 0 and result["renders_per_s_one_camera"] > 0
+    assert result["physics_only_control_steps_per_s"] > result["env_steps_per_s"], "rendering costs time"

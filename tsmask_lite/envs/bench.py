@@ -49,11 +49,12 @@ def main(argv: list[str] | None = None) -> None:
         if env.step(rng.uniform(-1, 1, 4)).last():
             env.reset()
 
-    physics = env.physics
+    env_rate = _rate(env_step, args.steps, args.repeats)
+    physics = env.physics                       # after the resets above: reset recompiles the physics
     substeps = round(env.control_timestep() / physics.timestep())
     result = {
         "task": args.task, "image_size": args.image_size, "steps": args.steps, "repeats": args.repeats,
-        "env_steps_per_s": _rate(env_step, args.steps, args.repeats),
+        "env_steps_per_s": env_rate,
         "physics_only_control_steps_per_s": _rate(lambda: [physics.step() for _ in range(substeps)], args.steps, args.repeats),
         "renders_per_s_one_camera": _rate(lambda: physics.render(args.image_size, args.image_size, camera_id="front"),
                                           args.steps, args.repeats),
