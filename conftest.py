@@ -6,6 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from tsmask_lite.runtime import configure_rendering
+
+configure_rendering()   # MUJOCO_GL before any test imports mujoco, also when pytest is run directly
+
 ROOT = Path(__file__).resolve().parent
 NOTEBOOKS = ROOT / "notebooks"
 _CLOSING = pytest.StashKey[tuple[str, bool]]()

@@ -27,4 +27,5 @@ dependencies:
       - nbconvert>=7.10
       - pyyaml>=6.0
       - packaging>=23.0
+      - zstandard>=0.22
       - -e .

@@ -80,3 +80,17 @@ def test_toy_training_lowers_the_loss_and_checkpoints_round_trip(tmp_path):
     with pytest.raises(ValueError, match="does not describe a toy TS-Mask model"):
         load_toy_model(broken)
     json.dumps(info)
+
+
+def test_atomic_path_keeps_the_old_file_when_the_write_fails(tmp_path):
+    from tsmask_lite.atomic import atomic_path
+    target = tmp_path / "result.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed mid-write")
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]
+    with atomic_path(target) as tmp:
+        tmp.write_text("new")
+    assert target.read_text() == "new" and oct(target.stat().st_mode & 0o777) == "0o644"

@@ -14,8 +14,6 @@ primitives, materials and batching this would otherwise need.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import threading
 import time
 from collections.abc import Sequence
@@ -26,6 +24,7 @@ import numpy as np
 import viser
 from mjviser import ViserMujocoScene
 
+from tsmask_lite.atomic import atomic_path
 from tsmask_lite.data import load_episode
 from tsmask_lite.envs import make
 
@@ -167,10 +166,6 @@ def export_html(episode: str | Path, out: str | Path, stride: int = 2, fps: floa
     finally:
         server.stop()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(html)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        tmp.write_text(html)
     return out
