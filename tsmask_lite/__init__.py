@@ -1,8 +1,12 @@
 """tsmask_lite: the library behind the TS-Mask VLA course.
 
 Modules, bottom of the import graph first: ``tokenizer`` (uniform action tokens), ``masking``
-(1D and 2D temporal-spatial masks), then ``viz`` (shared plots) and ``exercises`` (check
-functions); ``runtime`` holds the notebooks' setup (rendering back-end, fast mode, seeds).
+(1D and 2D temporal-spatial masks), ``instruction`` (word tokenizer), ``bridge`` (RoPE, Bridge
+Attention), ``vlm`` (the lite VLM and the backbone interface), ``decoding`` (ReMask), ``losses``,
+``expert`` (the discrete diffusion action expert), ``model`` (backbone + expert), ``toy_task``
+(notebook 04), ``envs`` (LIBERO-mini in dm-control), ``data`` and ``collect`` (demonstrations),
+``viewer`` (3D replays in viser); helpers: ``runtime`` (rendering back-end, fast mode, seeds),
+``atomic``, ``checkpoint``, ``timing``, ``viz``, ``exercises``, ``synthetic``, ``vq_baseline``.
 """
 
 __version__ = "0.1.0"

@@ -190,7 +190,7 @@ def draw_course_map(steps: Sequence[tuple[str, str]], ax: Axes | None = None, pe
         x, y = col * (w + gap), (rows - 1 - row) * (h + gap)
         number, _, title = name.partition("_")
         label = f"{number} · {title.replace('_', ' ')}\n\n" + "\n".join(textwrap.wrap(topic, 24))
-        _box(ax, (x, y), w, h, label, CYCLE[i % 6] + "88", fontsize=8)
+        _box(ax, (x, y), w, h, label, CYCLE[i % 6], fontsize=8)
         if col:
             _arrow(ax, (x - gap, y + h / 2), (x, y + h / 2))
         elif row:
