@@ -137,7 +137,7 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.checkpoint": {"tsmask_lite.atomic"},
     "tsmask_lite.envs": {"tsmask_lite.envs.tasks"},
     "tsmask_lite.envs.arena": set(),
-    "tsmask_lite.envs.robot": set(),
+    "tsmask_lite.envs.robot": {"tsmask_lite.envs.props"},
     "tsmask_lite.envs.props": set(),
     "tsmask_lite.envs.tasks": {"tsmask_lite.envs.arena", "tsmask_lite.envs.props", "tsmask_lite.envs.robot"},
     "tsmask_lite.envs.bench": {"tsmask_lite.runtime", "tsmask_lite.envs"},

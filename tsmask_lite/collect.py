@@ -83,6 +83,7 @@ def record_episode(env, seed: int, noise: float) -> dict:
             "proprio": np.stack(frames["proprio"]).astype(np.float32), "actions": np.stack(frames["actions"]),
             "qpos": np.stack(frames["qpos"]),
             "success": np.array(env.task.success(env.physics)), "instruction": np.array(env.task.instruction),
+            "task": np.array(env.task.spec.name),
             "seed": np.array(seed)}
 
 
@@ -94,14 +95,13 @@ def _save_npz_atomic(path: Path, arrays: dict) -> None:
 
 
 def _collect_job(job: tuple) -> str:
-    task, index, episode, seed, noise, image_size, out = job
+    task, episode, seed, noise, image_size, out = job
     from tsmask_lite.envs import make
 
     path = episode_path(Path(out), task, episode)
     if not path.exists():
         env = make(task, seed=seed, image_size=image_size)
-        data = record_episode(env, seed, noise)
-        _save_npz_atomic(path, {**data, "task": __import__("numpy").array(task)})
+        _save_npz_atomic(path, record_episode(env, seed, noise))
     return str(path)
 
 
@@ -113,11 +113,10 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
     from tsmask_lite.data import SCHEMA_VERSION, load_episode
     from tsmask_lite.tokenizer import ActionNormalizer
 
-    jobs = [(t, i, k, episode_seed(seed, i, k), noise, image_size, str(out))
+    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out))
             for i, t in enumerate(tasks) for k in range(episodes)]
-    done = sum(episode_path(out, t, k).exists() for t, _, k, *_ in jobs)
-    bar = tqdm(total=len(jobs), initial=done, desc="episodes")
-    todo = [j for j in jobs if not episode_path(out, j[0], j[2]).exists()]
+    todo = [j for j in jobs if not episode_path(out, j[0], j[1]).exists()]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes")
     if workers > 1:
         import multiprocessing as mp
         with mp.get_context("spawn").Pool(workers) as pool:
@@ -128,7 +127,7 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
             _collect_job(job)
             bar.update()
     bar.close()
-    paths = [episode_path(out, t, k) for t, _, k, *_ in jobs]
+    paths = [episode_path(out, t, k) for t, k, *_ in jobs]
     episodes_meta, actions, instructions = [], [], set()
     for path in paths:
         ep = load_episode(path)

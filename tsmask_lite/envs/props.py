@@ -15,7 +15,16 @@ BIN_HALF, BIN_WALL, BIN_HEIGHT = 0.06, 0.006, 0.04
 PLATE_RADIUS, PLATE_HALF_HEIGHT = 0.055, 0.004
 
 
-class Cube(composer.Entity):
+class MJCFEntity(composer.Entity):
+    """A composer entity whose ``_build`` sets ``self._mjcf_root``; shared by the props and the robot."""
+
+    @property
+    def mjcf_model(self):
+        """The entity's MJCF model."""
+        return self._mjcf_root
+
+
+class Cube(MJCFEntity):
     """A 4 cm cube of one colour; add it with ``arena.add_free_entity``."""
 
     def _build(self, colour: str, name: str | None = None) -> None:
@@ -26,13 +35,8 @@ class Cube(composer.Entity):
         self.geom = self._mjcf_root.worldbody.add("geom", name="cube", type="box", size=(CUBE_HALF,) * 3,
                                                   rgba=COLOURS[colour], mass=0.05, friction=(1.0, 0.005, 0.0001))
 
-    @property
-    def mjcf_model(self):
-        """The cube's MJCF model."""
-        return self._mjcf_root
 
-
-class Bin(composer.Entity):
+class Bin(MJCFEntity):
     """An open box: a floor and four walls; a cube is in it when it lies inside the walls."""
 
     def _build(self, name: str = "bin") -> None:
@@ -45,21 +49,11 @@ class Bin(composer.Entity):
                                             (0, BIN_HALF, BIN_HALF, BIN_WALL), (0, -BIN_HALF, BIN_HALF, BIN_WALL)]):
             body.add("geom", name=f"wall{i}", type="box", size=(sx, sy, h), pos=(x, y, h), rgba=rgba)
 
-    @property
-    def mjcf_model(self):
-        """The bin's MJCF model."""
-        return self._mjcf_root
 
-
-class Plate(composer.Entity):
+class Plate(MJCFEntity):
     """A flat white disc; a cube is on it when it rests on its top inside its rim."""
 
     def _build(self, name: str = "plate") -> None:
         self._mjcf_root = mjcf.RootElement(model=name)
         self._mjcf_root.worldbody.add("geom", name="disc", type="cylinder", size=(PLATE_RADIUS, PLATE_HALF_HEIGHT),
                                       pos=(0, 0, PLATE_HALF_HEIGHT), rgba=(0.93, 0.93, 0.9, 1))
-
-    @property
-    def mjcf_model(self):
-        """The plate's MJCF model."""
-        return self._mjcf_root

@@ -9,7 +9,9 @@ deltas plus a gripper command) into joint targets; see ``tasks.py``.
 
 from __future__ import annotations
 
-from dm_control import composer, mjcf
+from dm_control import mjcf
+
+from tsmask_lite.envs.props import MJCFEntity
 
 HOME = (0.0, 0.0, 0.20)                 # end-effector position at the start of an episode (pad bottom)
 WORKSPACE_LOW = (-0.28, -0.28, 0.0)
@@ -47,7 +49,7 @@ _XML = f"""
 """
 
 
-class GantryGripper(composer.Entity):
+class GantryGripper(MJCFEntity):
     """The gantry robot as a composer entity; joints and actuators are ``x``, ``y``, ``z``, ``suction``."""
 
     def _build(self) -> None:
@@ -57,8 +59,3 @@ class GantryGripper(composer.Entity):
         self.tcp = self._mjcf_root.find("site", "tcp")
         self.wrist_camera = self._mjcf_root.find("camera", "wrist")
         self.pad = self._mjcf_root.find("geom", "pad")
-
-    @property
-    def mjcf_model(self):
-        """The robot's MJCF model."""
-        return self._mjcf_root
