@@ -77,3 +77,22 @@ def test_corrupt_files_are_named(dataset_dir, tmp_path):
         load_episode(partial)
     with pytest.raises(ValueError, match="manifest"):
         DemonstrationDataset(tmp_path)
+
+
+def test_batch_equals_items_and_select_filters_episodes():
+    from tsmask_lite.data import DemonstrationDataset
+
+    ds = DemonstrationDataset("data/sample", T=8)
+    idx = [0, 5, len(ds) - 1]
+    batch = ds.batch(idx)
+    for row, i in enumerate(idx):
+        item = ds[i]
+        for key, value in item.items():
+            assert torch.equal(batch[key][row], value), key
+    assert not batch["valid"][2, 1:].any() and batch["valid"][2, 0]
+    spatial = DemonstrationDataset("data/sample", T=8, select=lambda e: e["task"].startswith("spatial/"))
+    assert {str(ep["task"]).split("/")[0] for ep in spatial.episodes} == {"spatial"}
+    with pytest.raises(ValueError, match="no episodes"):
+        DemonstrationDataset("data/sample", select=lambda e: False)
+    with pytest.raises(IndexError):
+        ds.batch([len(ds)])

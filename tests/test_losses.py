@@ -85,3 +85,28 @@ def test_combined_loss_and_gradients():
     passes.clear()
     plain = ts_mask_loss(predict, targets, mask, mask_id=V, lam=0)
     assert len(passes) == 1 and plain["unroll_loss"] == 0
+
+
+def test_neighbour_targets_are_normalised_gaussians_peaking_at_the_target():
+    from tsmask_lite.losses import neighbour_targets
+
+    soft = neighbour_targets(torch.tensor([[0, 128, 255]]), 256, sigma=1.5)
+    assert soft.shape == (1, 3, 256)
+    torch.testing.assert_close(soft.sum(-1), torch.ones(1, 3))
+    assert soft.argmax(-1).tolist() == [[0, 128, 255]]
+    assert soft[0, 1, 129] == soft[0, 1, 127] and soft[0, 1, 130] < soft[0, 1, 129]
+
+
+def test_neighbour_bin_loss_prefers_near_misses_over_far_ones():
+    from tsmask_lite.losses import masked_token_loss
+
+    targets = torch.full((1, 1, 1), 100)
+    mask = torch.ones(1, 1, 1, dtype=torch.bool)
+    near = torch.full((1, 1, 1, 256), -10.0)
+    near[..., 102] = 10
+    far = torch.full((1, 1, 1, 256), -10.0)
+    far[..., 200] = 10
+    plain = [masked_token_loss(x, targets, mask) for x in (near, far)]
+    soft = [masked_token_loss(x, targets, mask, bin_sigma=2.0) for x in (near, far)]
+    assert plain[0] == pytest.approx(plain[1].item())       # plain cross-entropy: a miss is a miss
+    assert soft[0] < soft[1] - 2                            # neighbour targets: a near miss costs less

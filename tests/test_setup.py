@@ -117,7 +117,7 @@ def test_public_api_is_documented(name):
 
 # The import graph flows one way: each module may import only the modules listed for it.
 ALLOWED_IMPORTS = {
-    "tsmask_lite.runtime": set(),
+    "tsmask_lite.runtime": {"tsmask_lite"},        # the package root: only __version__ and the course map
     "tsmask_lite.tokenizer": set(),
     "tsmask_lite.masking": set(),
     "tsmask_lite.synthetic": set(),
@@ -146,6 +146,12 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.data": {"tsmask_lite.instruction", "tsmask_lite.tokenizer"},
     "tsmask_lite.collect": {"tsmask_lite.atomic", "tsmask_lite.runtime", "tsmask_lite.envs", "tsmask_lite.envs.experts",
                             "tsmask_lite.data", "tsmask_lite.tokenizer"},
+    "tsmask_lite.policy": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
+                           "tsmask_lite.model", "tsmask_lite.runtime", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
+    "tsmask_lite.train": {"tsmask_lite.atomic", "tsmask_lite.checkpoint", "tsmask_lite.data", "tsmask_lite.expert",
+                          "tsmask_lite.policy", "tsmask_lite.runtime", "tsmask_lite.vlm"},
+    "tsmask_lite.evaluate": {"tsmask_lite.atomic", "tsmask_lite.collect", "tsmask_lite.envs", "tsmask_lite.envs.tasks",
+                             "tsmask_lite.policy", "tsmask_lite.runtime"},
     "tsmask_lite.toy_task": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
                              "tsmask_lite.model", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
 }

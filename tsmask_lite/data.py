@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -51,10 +52,13 @@ class DemonstrationDataset(torch.utils.data.Dataset):
 
     Item: ``front``, ``wrist`` (3, H, W) uint8; ``instruction_ids``, ``instruction_padding``;
     ``proprio`` (P,) float; ``actions`` (T, D) normalised to [-1, 1]; ``tokens`` (T, D) int64;
-    ``valid`` (T,) bool, False on padding past the episode end.
+    ``valid`` (T,) bool, False on padding past the episode end. ``batch(indices)`` gathers many
+    windows at once (the training loop's fast path); ``select(entry)`` keeps a subset of the
+    manifest's episodes (for example a held-out validation split).
     """
 
-    def __init__(self, root: str | Path, T: int = 8, only_successful: bool = True) -> None:
+    def __init__(self, root: str | Path, T: int = 8, only_successful: bool = True,
+                 select: Callable[[dict], bool] | None = None) -> None:
         self.root, self.T = Path(root), T
         manifest_path = self.root / "manifest.json"
         try:
@@ -67,34 +71,43 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         self.normalizer = ActionNormalizer.from_dict(self.manifest["normalizer"])
         self.words = WordTokenizer.from_texts(self.manifest["instructions"])
         self.tokenizer = UniformActionTokenizer(256)
-        entries = [e for e in self.manifest["episodes"] if e["success"] or not only_successful]
-        self.episodes = [load_episode(self.root / e["file"]) for e in entries]
-        self.index = [(i, t) for i, ep in enumerate(self.episodes) for t in range(len(ep["actions"]))]
-        self._ids = {}
+        self.entries = [e for e in self.manifest["episodes"]
+                        if (e["success"] or not only_successful) and (select is None or select(e))]
+        if not self.entries:
+            raise ValueError(f"{manifest_path}: no episodes left after filtering")
+        self.episodes = [load_episode(self.root / e["file"]) for e in self.entries]
+        lengths = np.array([len(ep["actions"]) for ep in self.episodes])
+        self.episode_of = np.repeat(np.arange(len(lengths)), lengths)
+        self.start = np.repeat(np.cumsum(lengths) - lengths, lengths)      # first frame of each frame's episode
+        self.end = self.start + lengths[self.episode_of]                     # one past its last frame
+        self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in ("front", "wrist", "proprio")}
+        self.actions = self.normalizer.normalize(
+            np.concatenate([ep["actions"] for ep in self.episodes]).astype(np.float32)).astype(np.float32)
+        ids, pad = self.words.encode([str(ep["instruction"]) for ep in self.episodes])
+        self.instruction_ids, self.instruction_padding = ids, pad
 
     def __len__(self) -> int:
-        return len(self.index)
+        return len(self.actions)
+
+    def batch(self, indices: np.ndarray | Sequence[int]) -> dict[str, torch.Tensor]:
+        """The windows at frame ``indices`` stacked into one batch (keys as for one item, batched)."""
+        idx = np.asarray(indices, dtype=np.int64)
+        if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= len(self))):
+            raise IndexError(f"window indices must be a 1-D array in [0, {len(self)})")
+        steps = idx[:, None] + np.arange(self.T)[None, :]
+        valid = steps < self.end[idx, None]
+        chunk = self.actions[np.minimum(steps, self.end[idx, None] - 1)]
+        episode = torch.from_numpy(self.episode_of[idx])
+        images = {k: torch.from_numpy(self.frames[k][idx]).permute(0, 3, 1, 2).contiguous() for k in ("front", "wrist")}
+        return {**images, "instruction_ids": self.instruction_ids[episode],
+                "instruction_padding": self.instruction_padding[episode],
+                "proprio": torch.from_numpy(self.frames["proprio"][idx].astype(np.float32)),
+                "actions": torch.from_numpy(chunk), "tokens": torch.from_numpy(self.tokenizer.encode(chunk)),
+                "valid": torch.from_numpy(valid)}
 
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
-        episode, t = self.index[item]
-        ep = self.episodes[episode]
-        n = len(ep["actions"])
-        steps = np.arange(t, t + self.T)
-        valid = steps < n
-        chunk = self.normalizer.normalize(ep["actions"][np.minimum(steps, n - 1)].astype(np.float32))
-        instruction = str(ep["instruction"])
-        if instruction not in self._ids:
-            self._ids[instruction] = self.words.encode([instruction])
-        ids, pad = self._ids[instruction]
-        return {
-            "front": torch.from_numpy(ep["front"][t].transpose(2, 0, 1).copy()),
-            "wrist": torch.from_numpy(ep["wrist"][t].transpose(2, 0, 1).copy()),
-            "instruction_ids": ids[0], "instruction_padding": pad[0],
-            "proprio": torch.from_numpy(ep["proprio"][t].astype(np.float32)),
-            "actions": torch.from_numpy(chunk), "tokens": torch.from_numpy(self.tokenizer.encode(chunk)),
-            "valid": torch.from_numpy(valid),
-        }
+        return {k: v[0] for k, v in self.batch([item]).items()}
 
     def chunks_crossing_end(self) -> float:
         """Share of windows whose T actions run past the episode end (and are padded)."""
-        return float(np.mean([t + self.T > len(self.episodes[e]["actions"]) for e, t in self.index]))
+        return float(np.mean(np.arange(len(self)) + self.T > self.end))

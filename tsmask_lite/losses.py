@@ -23,12 +23,25 @@ import torch.nn.functional as F
 from tsmask_lite.decoding import remask_gamma
 
 
+def neighbour_targets(targets: torch.Tensor, num_bins: int, sigma: float) -> torch.Tensor:
+    """Soft targets (..., V): a Gaussian of width ``sigma`` bins around each target bin, summing to 1.
+
+    Not in the paper (plain cross-entropy there): an option that tells the loss that bin 130 is a
+    better guess than bin 5 when the answer is 128, since uniform bins are ordered.
+    """
+    bins = torch.arange(num_bins, device=targets.device, dtype=torch.float32)
+    weight = torch.exp(-0.5 * ((bins - targets.unsqueeze(-1).float()) / sigma) ** 2)
+    return weight / weight.sum(dim=-1, keepdim=True)
+
+
 def masked_token_loss(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor,
-                      valid: torch.Tensor | None = None, label_smoothing: float = 0.0) -> torch.Tensor:
+                      valid: torch.Tensor | None = None, label_smoothing: float = 0.0,
+                      bin_sigma: float = 0.0) -> torch.Tensor:
     """Mean cross-entropy over masked positions only; logits (B, T, D, V), targets and mask (B, T, D).
 
     ``valid`` (B, T) or (B, T, D) excludes padded steps (a chunk running past the episode end).
-    Positions outside the mask contribute nothing, whatever their logits.
+    Positions outside the mask contribute nothing, whatever their logits. ``bin_sigma > 0`` uses
+    ``neighbour_targets`` instead of one-hot targets (``label_smoothing`` is then ignored).
     """
     if logits.dim() != 4 or logits.shape[:3] != targets.shape or mask.shape != targets.shape:
         raise ValueError(f"expected logits (B, T, D, V) and targets, mask (B, T, D); got {tuple(logits.shape)}, "
@@ -38,8 +51,12 @@ def masked_token_loss(logits: torch.Tensor, targets: torch.Tensor, mask: torch.T
     weight = mask
     if valid is not None:
         weight = weight & (valid[..., None] if valid.dim() == 2 else valid).bool()
-    ce = F.cross_entropy(logits.flatten(0, 2).float(), targets.flatten(), reduction="none",
-                         label_smoothing=label_smoothing).view(targets.shape)
+    if bin_sigma > 0:
+        soft = neighbour_targets(targets, logits.shape[-1], bin_sigma)
+        ce = -(soft * logits.float().log_softmax(dim=-1)).sum(dim=-1)
+    else:
+        ce = F.cross_entropy(logits.flatten(0, 2).float(), targets.flatten(), reduction="none",
+                             label_smoothing=label_smoothing).view(targets.shape)
     ce = torch.where(weight, ce, torch.zeros_like(ce))   # where, not multiply: NaN logits outside stay out
     return ce.sum() / weight.sum().clamp(min=1)
 
@@ -79,7 +96,8 @@ def combine_losses(mask_loss: torch.Tensor, unroll_loss: torch.Tensor, lam: floa
 
 def ts_mask_loss(predict: Callable[[torch.Tensor], torch.Tensor], targets: torch.Tensor, mask: torch.Tensor,
                  mask_id: int, lam: float = 0.5, num_iters: int = 8, valid: torch.Tensor | None = None,
-                 generator: torch.Generator | None = None, label_smoothing: float = 0.0) -> dict[str, torch.Tensor]:
+                 generator: torch.Generator | None = None, label_smoothing: float = 0.0,
+                 bin_sigma: float = 0.0) -> dict[str, torch.Tensor]:
     """Both passes: ``predict(tokens)`` gives logits for a (B, T, D) grid with ``mask_id`` at masked cells.
 
     Returns ``{"loss", "mask_loss", "unroll_loss"}``; with ``lam = 0`` the second pass is skipped
@@ -89,9 +107,9 @@ def ts_mask_loss(predict: Callable[[torch.Tensor], torch.Tensor], targets: torch
         raise ValueError("targets must be int64 (B, T, D) and mask a bool tensor of the same shape")
     tokens = torch.where(mask, torch.full_like(targets, mask_id), targets)
     logits = predict(tokens)
-    mask_loss = masked_token_loss(logits, targets, mask, valid, label_smoothing)
+    mask_loss = masked_token_loss(logits, targets, mask, valid, label_smoothing, bin_sigma)
     if lam == 0:
         return {"loss": mask_loss, "mask_loss": mask_loss, "unroll_loss": torch.zeros_like(mask_loss)}
     tokens2, mask2 = unroll_inputs(logits, targets, mask, mask_id, num_iters, generator)
-    unroll_loss = masked_token_loss(predict(tokens2), targets, mask2, valid, label_smoothing)
+    unroll_loss = masked_token_loss(predict(tokens2), targets, mask2, valid, label_smoothing, bin_sigma)
     return {"loss": combine_losses(mask_loss, unroll_loss, lam), "mask_loss": mask_loss, "unroll_loss": unroll_loss}

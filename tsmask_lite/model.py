@@ -65,7 +65,8 @@ class TSMaskModel(nn.Module):
 
     def loss(self, batch: dict[str, torch.Tensor], targets: torch.Tensor, mask_scheme: str = "2d",
              lam: float = 0.5, num_iters: int = 8, valid: torch.Tensor | None = None,
-             generator: torch.Generator | None = None, label_smoothing: float = 0.0) -> dict[str, torch.Tensor]:
+             generator: torch.Generator | None = None, label_smoothing: float = 0.0,
+             bin_sigma: float = 0.0) -> dict[str, torch.Tensor]:
         """Training loss for target token grids (B, T, D): sample r per sample, mask with
         ``mask_scheme`` ("2d", "1d" or "1d_matched"), L = (L_mask + lam L_unroll) / (1 + lam).
 
@@ -76,7 +77,7 @@ class TSMaskModel(nn.Module):
         mask = make_mask(mask_scheme, b, cfg.T, cfg.D, sample_mask_ratio(b, generator), generator).to(targets.device)
         condition = self.expert.condition(self.backbone(batch))
         losses = ts_mask_loss(lambda tokens: self.expert(tokens, condition), targets, mask, self.mask_id, lam,
-                              num_iters, valid, generator, label_smoothing)
+                              num_iters, valid, generator, label_smoothing, bin_sigma)
         losses["mask"] = mask
         return losses
 

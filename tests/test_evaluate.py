@@ -1,0 +1,72 @@
+"""The evaluation command: intervals, seeds held out from the demonstrations, summaries, and a
+real (short) run of a policy in the environment writing the JSON the issue asks for."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tsmask_lite.collect import episode_seed
+from tsmask_lite.data import load_episode
+from tsmask_lite.evaluate import chunk_path, evaluation_seed, main, summarise, wilson_interval
+from tsmask_lite.train import train
+
+from test_policy_and_train import tiny_config
+
+
+def test_wilson_interval_matches_known_values():
+    low, high = wilson_interval(0, 10)
+    assert low == 0 and high == pytest.approx(0.2775, abs=1e-4)
+    low, high = wilson_interval(10, 10)
+    assert low == pytest.approx(0.7225, abs=1e-4) and high == 1
+    low, high = wilson_interval(45, 50)
+    assert low < 0.9 < high
+    with pytest.raises(ValueError):
+        wilson_interval(0, 0)
+
+
+def test_evaluation_layouts_never_reuse_demonstration_seeds():
+    demo = {episode_seed(s, i, e) for s in (0, 1, 999) for i in range(12) for e in range(200)}
+    evaluation = {evaluation_seed(s, i, e) for s in (0, 1, 999) for i in range(12) for e in range(200)}
+    assert not demo & evaluation
+    assert len({evaluation_seed(0, i, e) for i in range(12) for e in range(200)}) == 12 * 200
+
+
+def test_summary_pools_suites_and_averages_tasks():
+    outcomes = {"spatial/a": [True, False], "spatial/b": [True, True], "long/c": [False, False]}
+    s = summarise(outcomes)
+    assert s["tasks"] == {"spatial/a": 0.5, "spatial/b": 1.0, "long/c": 0.0}
+    assert s["suites"] == {"spatial": 0.75, "long": 0.0}
+    assert s["average_success"] == pytest.approx(0.5) and s["episodes"] == 6
+    assert s["intervals"]["long"][0] == 0
+
+
+def test_chunk_path_integrates_clipped_deltas():
+    path = chunk_path(np.zeros(3), np.array([[1, 0, 0, 1], [2, 0, -1, 1]]))
+    np.testing.assert_allclose(path, [[0, 0, 0], [0.02, 0, 0], [0.04, 0, -0.02]])
+
+
+def test_evaluate_command_writes_results_rollouts_and_videos(tmp_path):
+    out = tmp_path / "run"
+    train(tiny_config(out, steps=2, checkpoint_every=2), progress=False)
+    json_path = tmp_path / "eval.json"
+    main(["--checkpoint", str(out / "policy.safetensors"), "--episodes-per-task", "2", "--seed", "3",
+          "--tasks", "object/red_cube_in_bin", "--json", str(json_path), "--rollouts", str(tmp_path / "roll"),
+          "--videos", str(tmp_path / "vid"), "--parallel", "2"])
+    result = json.loads(json_path.read_text())
+    assert {"average_success", "episodes", "suites", "tasks", "intervals", "command"} <= set(result)
+    assert result["episodes"] == 2 and set(result["tasks"]) == {"object/red_cube_in_bin"}
+    assert 0 <= result["average_success"] <= 1
+    files = sorted((tmp_path / "roll").glob("*.npz"))
+    assert len(files) == 2
+    episodes = [load_episode(f) for f in files]
+    assert sum(len(ep["actions"]) for ep in episodes) == 2 * result["mean_steps"]["object/red_cube_in_bin"]
+    episode = episodes[0]
+    assert str(episode["task"]) == "object/red_cube_in_bin"
+    assert episode["predicted_path"].shape == (len(episode["actions"]), 9, 3)
+    assert (tmp_path / "vid" / "object__red_cube_in_bin__0000.mp4").stat().st_size > 1000
+
+
+def test_unknown_task_is_an_error_listing_valid_ones(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", "x.safetensors", "--tasks", "spatial/nope"])

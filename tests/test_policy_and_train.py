@@ -1,0 +1,138 @@
+"""The policy (observation -> real action chunk), its checkpoint, and the training command's
+config, schedule, augmentation and resume-without-loss."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from tsmask_lite.checkpoint import save_checkpoint
+from tsmask_lite.policy import ChunkController, TSMaskPolicy
+from tsmask_lite.train import TrainConfig, learning_rate, parse_config, random_shift, read_log, train
+
+SAMPLE = "data/sample"
+
+
+def tiny_config(out, **overrides) -> TrainConfig:
+    config = TrainConfig(data=SAMPLE, out=str(out), steps=6, batch_size=8, warmup_steps=2, width=32, num_layers=1,
+                         num_heads=2, channels=8, num_action_queries=2, val_episodes_per_task=0, log_every=2,
+                         eval_every=2, checkpoint_every=3, num_iters=2, threads=1)
+    return replace(config, **overrides)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    policy = train(tiny_config(out), progress=False)
+    return out, policy
+
+
+def observations(n, proprio=None):
+    rng = np.random.default_rng(0)
+    return [{"front": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)[::-1],     # negative strides, as dm_control
+             "wrist": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
+             "proprio": np.zeros(4, np.float32) if proprio is None else proprio} for _ in range(n)]
+
+
+def test_training_writes_policy_log_and_config(trained):
+    out, _ = trained
+    assert json.loads((out / "config.json").read_text())["steps"] == 6
+    rows = read_log(out / "log.jsonl")
+    assert [r["step"] for r in rows] == [2, 4, 6]
+    assert all(np.isfinite(r["loss"]) and r["lr"] > 0 for r in rows)
+    policy, meta = TSMaskPolicy.load(out / "policy.safetensors")
+    assert meta["training"]["steps"] == 6 and meta["training"]["config"]["width"] == 32
+    assert meta["code_version"].startswith("0.")
+    assert policy.words.vocabulary == trained[1].words.vocabulary
+
+
+def test_policy_predicts_real_action_chunks_within_the_normaliser_range(trained):
+    policy = trained[1]
+    chunk = policy.predict(observations(3), ["put the red cube in the bin"] * 3)
+    assert chunk.shape == (3, 8, 4) and chunk.dtype == np.float32
+    assert (chunk >= policy.normalizer.low - 1e-5).all() and (chunk <= policy.normalizer.high + 1e-5).all()
+
+
+def test_policy_rejects_bad_observations(trained):
+    policy = trained[1]
+    with pytest.raises(ValueError, match="NaN"):
+        policy.predict(observations(1, proprio=np.full(4, np.nan, np.float32)), ["put the red cube in the bin"])
+    bad = observations(1)
+    bad[0]["front"] = bad[0]["front"].astype(np.float32)
+    with pytest.raises(ValueError, match="uint8"):
+        policy.predict(bad, ["put the red cube in the bin"])
+    with pytest.raises(ValueError, match="one instruction per observation"):
+        policy.predict(observations(2), ["put the red cube in the bin"])
+
+
+def test_chunk_controller_decodes_once_per_executed_part_of_a_chunk(trained):
+    policy = trained[1]
+    policy.execute = 4
+    controller = ChunkController(policy, batch=2)
+    obs, text = observations(2), ["put the red cube in the bin"] * 2
+    actions = [controller.act(obs, text) for _ in range(8)]
+    assert controller.decodes == 2 and actions[0].shape == (2, 4)
+    first = policy.predict(obs, text)          # greedy decoding: the same chunk again
+    np.testing.assert_allclose(actions[0], first[:, 0])
+    np.testing.assert_allclose(actions[3], first[:, 3])
+
+
+def test_policy_checkpoint_of_another_kind_is_a_clear_error(tmp_path):
+    path = save_checkpoint(tmp_path / "x.safetensors", {"w": torch.zeros(2)}, {"kind": "toy"})
+    with pytest.raises(ValueError, match="not a TS-Mask policy"):
+        TSMaskPolicy.load(path)
+
+
+def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path, trained):
+    out = tmp_path / "resumed"
+    train(tiny_config(out), progress=False, stop_after=3)
+    assert not (out / "policy.safetensors").exists()
+    assert [r["step"] for r in read_log(out / "log.jsonl")] == [2, 3]
+    resumed = train(tiny_config(out), progress=False)
+    reference = trained[1].model.state_dict()
+    for name, value in resumed.model.state_dict().items():
+        torch.testing.assert_close(value, reference[name], rtol=0, atol=0, msg=name)
+    assert [r["step"] for r in read_log(out / "log.jsonl")][-2:] == [4, 6]
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    out = tmp_path / "run"
+    train(tiny_config(out), progress=False, stop_after=3)
+    with pytest.raises(ValueError, match="different config"):
+        train(tiny_config(out, lam=0.0), progress=False)
+
+
+def test_config_from_the_command_line_and_bad_values(tmp_path):
+    config = parse_config(["--steps", "7", "--layer-aligned", "false", "--mask-scheme", "1d", "--lam", "0"])
+    assert (config.steps, config.layer_aligned, config.mask_scheme, config.lam) == (7, False, "1d", 0.0)
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"steps": 9, "bin_sigma": 0.0}))
+    config = parse_config(["--config", str(path), "--steps", "11"])
+    assert (config.steps, config.bin_sigma) == (11, 0.0)
+    with pytest.raises(SystemExit):
+        parse_config(["--mask-scheme", "3d"])
+    path.write_text(json.dumps({"stpes": 9}))
+    with pytest.raises(SystemExit):
+        parse_config(["--config", str(path)])
+
+
+def test_learning_rate_warms_up_then_decays_by_cosine():
+    config = TrainConfig(steps=100, warmup_steps=10, lr=1e-3, min_lr_ratio=0.1)
+    lrs = [learning_rate(config, s) for s in range(100)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:]))
+    assert learning_rate(config, 100) == pytest.approx(1e-4)
+
+
+def test_random_shift_moves_images_by_at_most_the_pad():
+    g = torch.Generator().manual_seed(0)
+    image = torch.zeros(16, 3, 16, 16, dtype=torch.uint8)
+    image[:, :, 8, 8] = 255
+    shifted = random_shift(image, 2, g)
+    assert shifted.dtype == torch.uint8 and shifted.shape == image.shape
+    ys, xs = torch.nonzero(shifted[:, 0] == 255, as_tuple=True)[1:]
+    assert ((ys - 8).abs() <= 2).all() and ((xs - 8).abs() <= 2).all()
+    assert len(set(zip(ys.tolist(), xs.tolist()))) > 1
+    assert torch.equal(random_shift(image, 0, g), image)
