@@ -136,3 +136,26 @@ def test_random_shift_moves_images_by_at_most_the_pad():
     assert ((ys - 8).abs() <= 2).all() and ((xs - 8).abs() <= 2).all()
     assert len(set(zip(ys.tolist(), xs.tolist()))) > 1
     assert torch.equal(random_shift(image, 0, g), image)
+
+
+def test_mean_interval_over_seeds():
+    from tsmask_lite.ablations import mean_interval
+
+    stats = mean_interval([0.5, 0.7, 0.6])
+    assert stats["mean"] == pytest.approx(0.6) and stats["n"] == 3
+    low, high = stats["interval"]
+    assert low == pytest.approx(0.6 - 4.303 * 0.1 / 3 ** 0.5) and high > 0.6
+    assert mean_interval([0.4])["interval"] is None
+
+
+def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
+    from tsmask_lite.ablations import run_table
+
+    base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
+    results = run_table("unroll", base, seeds=[0], runs=tmp_path / "runs")
+    assert set(results["variants"]) == {"lambda_0", "lambda_0.5", "lambda_1"}
+    assert 0 <= results["variants"]["lambda_1"]["val_token_acc"]["mean"] <= 1
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [
+        "2d_lam0.5_aligned_seed0", "2d_lam0_aligned_seed0", "2d_lam1_aligned_seed0"]
+    again = run_table("masks", base, seeds=[0], runs=tmp_path / "runs")     # its 2D run is reused, not retrained
+    assert again["runs"]["2d"] == results["runs"]["lambda_0.5"]

@@ -1,0 +1,117 @@
+"""``python -m tsmask_lite.ablations``: the paper's ablations at course scale (notebook 07).
+
+``--table masks`` (Table III: 2D masks against 1D at the same r and 1D at a matched masked fraction),
+``--table unroll`` (Table IV: lambda in {0, 0.5, 1}) and ``--table bridge`` (layer-aligned against
+last-layer-only conditioning, which the paper does not show). Each variant is trained with the same
+reduced budget (``--steps``, ``--batch-size``) for every ``--seeds`` value into
+``--runs DIR/<run_name>`` (a killed run resumes; runs shared by two tables are trained once), then scored on the held-out
+demonstration episodes (greedy ReMask: action MAE, exact tokens, tokens within 2 bins) and, with
+``--episodes-per-task N``, by success in the environment. The JSON holds every run and, per
+variant, the mean and a 95% t-interval over seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from tsmask_lite.atomic import atomic_path
+from tsmask_lite.train import TrainConfig, split_datasets, train, validation_metrics
+
+# table -> variant -> TrainConfig overrides
+TABLES = {
+    "masks": {"2d": {"mask_scheme": "2d"}, "1d": {"mask_scheme": "1d"}, "1d_matched": {"mask_scheme": "1d_matched"}},
+    "unroll": {"lambda_0": {"lam": 0.0}, "lambda_0.5": {"lam": 0.5}, "lambda_1": {"lam": 1.0}},
+    "bridge": {"layer_aligned": {"layer_aligned": True}, "last_layer": {"layer_aligned": False}},
+}
+# two-sided 97.5% Student t quantiles by degrees of freedom (1..10)
+_T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228]
+
+
+def mean_interval(values: list[float]) -> dict:
+    """Mean and 95% t-interval of a few runs (the interval is None for a single run)."""
+    values = [float(v) for v in values]
+    mean = float(np.mean(values))
+    if len(values) < 2:
+        return {"mean": mean, "interval": None, "n": len(values)}
+    half = _T975[min(len(values) - 2, len(_T975) - 1)] * float(np.std(values, ddof=1)) / math.sqrt(len(values))
+    return {"mean": mean, "interval": [mean - half, mean + half], "n": len(values)}
+
+
+def run_name(config: TrainConfig) -> str:
+    """Folder name of a run, from the switches the tables vary (so Table III's 2D run, Table IV's
+    lambda = 0.5 run and the bridge table's layer-aligned run are one and the same)."""
+    bridge = "aligned" if config.layer_aligned else "lastlayer"
+    return f"{config.mask_scheme}_lam{config.lam:g}_{bridge}_seed{config.seed}"
+
+
+def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episodes_per_task: int = 0,
+              workers: int = 1) -> dict:
+    """Train and score every variant of ``table`` for every seed; returns the results dict."""
+    if table not in TABLES:
+        raise ValueError(f"unknown table {table!r}; expected one of {sorted(TABLES)}")
+    train_set, val_set = split_datasets(base)
+    results: dict = {"table": table, "base_config": vars(base).copy(), "seeds": seeds, "runs": {}, "variants": {},
+                     "scored_on": "held-out episodes" if val_set is not None else "training episodes (no hold-out)"}
+    val_set = val_set or train_set
+    for variant, overrides in TABLES[table].items():
+        rows = []
+        for seed in seeds:
+            config = replace(base, **overrides, seed=seed)
+            config = replace(config, out=str(runs / run_name(config)))
+            policy = train(config, command=f"ablations {table} {variant} seed {seed}")
+            row = {"seed": seed, **validation_metrics(policy, val_set, base.val_windows, seed=0)}
+            if episodes_per_task:
+                from tsmask_lite.envs import list_tasks
+                from tsmask_lite.evaluate import evaluate
+
+                summary = evaluate(Path(config.out) / "policy.safetensors", list_tasks(), episodes_per_task, seed=seed,
+                                   workers=workers, progress=False)
+                row.update(average_success=summary["average_success"], suites=summary["suites"])
+            rows.append(row)
+        results["runs"][variant] = rows
+        keys = [k for k in rows[0] if k not in ("seed", "suites")]
+        results["variants"][variant] = {k: mean_interval([r[k] for r in rows]) for k in keys}
+        if episodes_per_task:
+            for suite in rows[0]["suites"]:
+                results["variants"][variant][suite] = mean_interval([r["suites"][suite] for r in rows])
+    return results
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line entry point."""
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.ablations", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--table", choices=sorted(TABLES), required=True)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--data", default=TrainConfig.data)
+    parser.add_argument("--runs", type=Path, default=Path("runs/ablations"))
+    parser.add_argument("--episodes-per-task", type=int, default=0, help="also evaluate in the environment")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--json", type=Path, required=True)
+    args = parser.parse_args(argv)
+    if args.episodes_per_task:
+        from tsmask_lite.runtime import configure_rendering
+        configure_rendering()
+    base = TrainConfig(data=args.data, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
+                       warmup_steps=min(TrainConfig.warmup_steps, args.steps // 10 + 1),
+                       eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
+    results = run_table(args.table, base, args.seeds, args.runs, args.episodes_per_task, args.workers)
+    results["command"] = "python -m tsmask_lite.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
+    with atomic_path(args.json) as tmp:
+        tmp.write_text(json.dumps(results, indent=1))
+    for variant, stats in results["variants"].items():
+        print(f"{variant:>14}: " + ", ".join(f"{k} {v['mean']:.4f}" for k, v in stats.items()))
+
+
+if __name__ == "__main__":
+    main()
