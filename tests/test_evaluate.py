@@ -70,3 +70,33 @@ def test_evaluate_command_writes_results_rollouts_and_videos(tmp_path):
 def test_unknown_task_is_an_error_listing_valid_ones(tmp_path):
     with pytest.raises(SystemExit):
         main(["--checkpoint", "x.safetensors", "--tasks", "spatial/nope"])
+
+
+def test_diagnosis_of_a_finished_and_an_unfinished_episode():
+    from tsmask_lite.evaluate import describe, diagnose
+
+    ep = load_episode("data/sample/episodes/long__red_in_bin_then_blue_on_plate__0000.npz")
+    task, seed = str(ep["task"]), int(ep["seed"])
+    done = diagnose(task, seed, ep["qpos"])
+    assert [s["done"] for s in done["stages"]] == [True, True] and done["other_cubes_moved"] == []
+    assert describe(done) == "stage 1 done; stage 2 done"
+    early = diagnose(task, seed, ep["qpos"][:3])
+    assert not any(s["done"] or s["ever_lifted"] for s in early["stages"])
+    assert "the red cube was never picked up" in describe(early)
+
+
+def test_viewer_opens_policy_rollouts_with_their_predicted_paths(tmp_path):
+    from tsmask_lite.viewer import RolloutViewer
+
+    out = tmp_path / "run"
+    train(tiny_config(out, steps=2, checkpoint_every=2), progress=False)
+    viewer = RolloutViewer.from_policy(out / "policy.safetensors", "object/red_cube_in_bin", seeds=[5],
+                                       out=tmp_path / "live", port=8093)
+    try:
+        assert viewer.url.startswith("http://127.0.0.1:")
+        paths = viewer.predicted[0]
+        assert len(paths) == len(viewer.episodes[0]["actions"]) and paths[0].shape == (9, 3)
+        viewer.show(3)
+    finally:
+        viewer.stop()
+    assert len(list((tmp_path / "live").glob("*.npz"))) == 1

@@ -126,6 +126,51 @@ def save_video(path: str | Path, frames: np.ndarray, fps: float = 20.0) -> Path:
     return path
 
 
+def diagnose(task: str, seed: int, qpos: np.ndarray) -> dict:
+    """What happened in a recorded episode (``qpos`` per step): per stage, whether it is done at the end,
+    how far its cube ended from its goal, whether it was ever lifted; and which other cubes moved."""
+    env = make(task, seed=seed)
+    env.random_state.seed(int(seed))
+    env.reset()
+    physics, spec = env.physics, env.task.spec
+
+    def state(t: int) -> dict[str, np.ndarray]:
+        physics.data.qpos[:] = qpos[t]
+        physics.forward()
+        return {key: env.task.cube_position(physics, key) for key in env.task.named}
+
+    start, heights = state(0), []
+    for t in range(0, len(qpos), 5):
+        heights.append({k: v[2] for k, v in state(t).items()})
+    end = state(len(qpos) - 1)
+    stages = []
+    for k, stage in enumerate(spec.stages):
+        goal = env.task.place_position(physics, stage.place)
+        stages.append({"stage": k + 1, "pick": stage.pick, "place": stage.place,
+                       "done": bool(env.task.stage_done(physics, stage)),
+                       "distance_to_goal_m": round(float(np.linalg.norm(end[stage.pick][:2] - goal[:2])), 3),
+                       "ever_lifted": bool(max(h[stage.pick] for h in heights) > start[stage.pick][2] + 0.02)})
+    targets = {stage.pick for stage in spec.stages} | {stage.place for stage in spec.stages}
+    moved = [k for k in end if k not in targets and np.linalg.norm(end[k][:2] - start[k][:2]) > 0.02]
+    return {"stages": stages, "other_cubes_moved": moved}
+
+
+def describe(diagnosis: dict) -> str:
+    """One line of plain words for a ``diagnose`` result."""
+    parts = []
+    for st in diagnosis["stages"]:
+        if st["done"]:
+            parts.append(f"stage {st['stage']} done")
+        elif not st["ever_lifted"]:
+            parts.append(f"stage {st['stage']}: the {st['pick']} cube was never picked up")
+        else:
+            parts.append(f"stage {st['stage']}: the {st['pick']} cube was lifted but ended "
+                         f"{100 * st['distance_to_goal_m']:.0f} cm from the {st['place']}")
+    if diagnosis["other_cubes_moved"]:
+        parts.append("wrong cube(s) moved: " + ", ".join(diagnosis["other_cubes_moved"]))
+    return "; ".join(parts)
+
+
 def summarise(outcomes: dict[str, list[bool]]) -> dict:
     """Rates per task, per suite and on average (over tasks), each with a 95% Wilson interval."""
     tasks = {name: float(np.mean(o)) for name, o in outcomes.items()}

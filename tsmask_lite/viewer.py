@@ -59,7 +59,8 @@ def _server(host: str, port: int) -> viser.ViserServer:
 
 
 class RolloutViewer:
-    """Live viewer of recorded episodes; ``predicted[i][t]`` (K, 3) draws a predicted path at step t."""
+    """Live viewer of recorded episodes; ``predicted[i][t]`` (K, 3) draws a predicted path at step t
+    (by default the ``predicted_path`` a policy rollout file stores, if any)."""
 
     def __init__(self, episodes: Sequence[str | Path], host: str = "127.0.0.1", port: int = 8080,
                  predicted: Sequence[Sequence[np.ndarray] | None] | None = None) -> None:
@@ -67,7 +68,9 @@ class RolloutViewer:
             raise ValueError("give at least one episode file")
         self.paths = [Path(p) for p in episodes]
         self.episodes = [load_episode(p) for p in self.paths]
-        self.predicted = list(predicted) if predicted is not None else [None] * len(self.episodes)
+        if predicted is None:
+            predicted = [ep.get("predicted_path") for ep in self.episodes]
+        self.predicted = list(predicted)
         self.server = _server(host, port)
         self._scenes: dict[str, _Scene] = {}
         self._lock = threading.RLock()
@@ -90,6 +93,19 @@ class RolloutViewer:
         self.select(0)
         self._thread = threading.Thread(target=self._play_loop, daemon=True)
         self._thread.start()
+
+    @classmethod
+    def from_policy(cls, checkpoint: str | Path, task: str, seeds: Sequence[int], out: str | Path,
+                    host: str = "127.0.0.1", port: int = 8080) -> "RolloutViewer":
+        """Run the policy in ``checkpoint`` on ``task`` at each layout seed, save the rollouts under
+        ``out`` and open them, each step showing the action chunk the policy had predicted."""
+        from tsmask_lite.evaluate import run_episodes, save_rollout
+        from tsmask_lite.policy import TSMaskPolicy
+
+        policy, _ = TSMaskPolicy.load(checkpoint)
+        results = run_episodes(policy, task, list(seeds), record=True)
+        files = [save_rollout(Path(out) / f"{task.replace('/', '__')}__seed{r['seed']}.npz", r) for r in results]
+        return cls(files, host=host, port=port)
 
     @property
     def url(self) -> str:
@@ -151,15 +167,26 @@ class RolloutViewer:
         self.server.stop()
 
 
-def export_html(episode: str | Path, out: str | Path, stride: int = 2, fps: float = 20.0) -> Path:
-    """Write a self-contained HTML replay of one episode (every ``stride``-th step) to ``out``."""
+PATH_COLOURS = ((0, 114, 178), (86, 180, 233), (0, 158, 115), (240, 228, 66), (230, 159, 0), (213, 94, 0),
+                (204, 121, 167), (0, 0, 0))
+
+
+def export_html(episode: str | Path, out: str | Path, stride: int = 2, fps: float = 20.0,
+                paths: Sequence[np.ndarray] = (), stop: int | None = None) -> Path:
+    """Write a self-contained HTML replay of one episode (every ``stride``-th step, up to ``stop``) to
+    ``out``; ``paths`` (each (K, 3)) are drawn one after another as end-effector paths, for example a
+    chunk's path after each ReMask iteration."""
     ep = load_episode(episode)
     server = _server("127.0.0.1", 8099)
     try:
         scene = _Scene(server, str(ep["task"]))
         scene.set_qpos(ep["qpos"][0])
         serializer = server.get_scene_serializer()
-        for t in range(0, len(ep["qpos"]), stride):
+        for k, points in enumerate(paths):
+            server.scene.add_spline_catmull_rom(f"/paths/{k}", points=np.asarray(points),
+                                                color=PATH_COLOURS[k % len(PATH_COLOURS)], thickness=0.004)
+            serializer.insert_sleep(0.5)
+        for t in range(0, len(ep["qpos"]) if stop is None else min(stop, len(ep["qpos"])), stride):
             scene.set_qpos(ep["qpos"][t])
             serializer.insert_sleep(stride / fps)
         html = serializer.as_html()
