@@ -136,3 +136,25 @@ def test_model_rejects_mismatched_parts():
     with pytest.raises(ValueError, match="one block per layer"):
         TSMaskModel(a.backbone, b.expert)
 
+
+
+def test_spatial_softmax_finds_where_a_channel_fires():
+    from tsmask_lite.vlm import TwinImageEncoder
+
+    x = torch.zeros(1, 2, 5, 5)
+    x[0, 0, 4, 0] = 50.0        # channel 0 fires at the bottom-left corner
+    x[0, 1, 2, 2] = 50.0        # channel 1 at the centre
+    points = TwinImageEncoder.spatial_softmax(x)        # (B, 2C): x of every channel, then y
+    torch.testing.assert_close(points, torch.tensor([[-1.0, 0.0, 1.0, 0.0]]), atol=1e-4, rtol=0)
+
+
+def test_keypoints_switch_keeps_the_token_shapes():
+    from tsmask_lite.vlm import LiteVLM, VLMConfig
+
+    _, words = tiny_model()
+    batch = tiny_batch(words)
+    for keypoints in (False, True):
+        vlm = LiteVLM(VLMConfig(vocab_size=words.size, max_words=words.max_len, image_size=32, channels=8, width=32,
+                                num_layers=1, num_heads=4, proprio_dim=5, keypoints=keypoints))
+        out = vlm(batch)
+        assert out.hidden_states[0].shape == (3, vlm.num_tokens, 32)

@@ -64,6 +64,7 @@ class TrainConfig:
     image_grid: int = 2
     num_action_queries: int = 4
     film: bool = True
+    keypoints: bool = False           # spatial-softmax keypoints in the image encoder (see vlm.py)
     T: int = 8
     num_iters: int = 8                # ReMask iterations at validation and in the saved policy
     execute: int = 4                  # actions executed per predicted chunk
@@ -126,7 +127,8 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
                     image_size=dataset.frames["front"].shape[1], image_grid=config.image_grid,
                     channels=config.channels, proprio_dim=proprio_dim, width=config.width,
                     num_layers=config.num_layers, num_heads=config.num_heads,
-                    num_action_queries=config.num_action_queries, film=config.film)
+                    num_action_queries=config.num_action_queries, film=config.film,
+                    keypoints=config.keypoints)
     expert = ExpertConfig(T=config.T, D=dataset.actions.shape[1], width=config.width, num_heads=config.num_heads,
                           num_layers=config.num_layers, cond_width=config.width, layer_aligned=config.layer_aligned)
     return TSMaskPolicy(build_model(vlm, expert), dataset.normalizer, dataset.words, num_iters=config.num_iters,
@@ -167,7 +169,8 @@ def _restore(path: Path, policy: TSMaskPolicy, optimizer: torch.optim.Optimizer,
     tensors, meta = load_checkpoint(path)
     if meta.get("kind") != "train_state":
         raise ValueError(f"{path} is not a training state (kind {meta.get('kind')!r})")
-    saved = {k: v for k, v in meta["config"].items() if k != "out"}
+    defaults = asdict(TrainConfig())            # a field added after the run was saved counts as its default
+    saved = {**defaults, **{k: v for k, v in meta["config"].items() if k != "out"}}
     now = {k: v for k, v in asdict(config).items() if k != "out"}
     differ = {k for k in now if saved.get(k) != now[k]}
     if differ:

@@ -75,6 +75,7 @@ class VLMConfig:
     num_heads: int = 4
     num_action_queries: int = 4
     film: bool = True
+    keypoints: bool = False        # add spatial-softmax keypoints (expected x, y per channel) to every patch
     dropout: float = 0.0
 
     def to_dict(self) -> dict:
@@ -110,20 +111,34 @@ class TwinImageEncoder(nn.Module):
         self.patchify = nn.ModuleList([nn.Conv2d(3, c, 8, 8), nn.Conv2d(c, c, 1)])
         self.films = nn.ModuleList([FiLM(w, c) for _ in range(len(self.conv_stack) + len(self.patchify))])
         self.pool = nn.AdaptiveAvgPool2d(config.image_grid)
-        self.projector = nn.Sequential(nn.Linear(2 * c, w), nn.GELU(), nn.Linear(w, w))
+        self.keypoints = config.keypoints
+        self.projector = nn.Sequential(nn.Linear((4 if self.keypoints else 2) * c, w), nn.GELU(), nn.Linear(w, w))
 
     def _branch(self, layers: nn.ModuleList, films, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         for conv, film in zip(layers, films):
             x = conv(x)
             x = nn.functional.gelu(film(x, cond) if self.film else x)
-        return self.pool(x)
+        return x
+
+    @staticmethod
+    def spatial_softmax(x: torch.Tensor) -> torch.Tensor:
+        """Expected image coordinates in [-1, 1] of each channel's softmax over positions: (B, C, H, W) to
+        (B, 2C) (Levine et al., 2016): where things are, which average pooling loses."""
+        b, c, h, w = x.shape
+        weights = x.flatten(2).softmax(dim=-1).view(b, c, h, w)
+        ys = torch.linspace(-1, 1, h, device=x.device)
+        xs = torch.linspace(-1, 1, w, device=x.device)
+        return torch.cat([(weights.sum(2) * xs).sum(-1), (weights.sum(3) * ys).sum(-1)], dim=1)
 
     def forward(self, image: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """Images (B, 3, H, W) in [0, 1] and instruction vectors (B, width) to tokens (B, grid^2, width)."""
         n = len(self.conv_stack)
         a = self._branch(self.conv_stack, self.films[:n], image, cond)
         b = self._branch(self.patchify, self.films[n:], image, cond)
-        features = torch.cat([a, b], dim=1).flatten(2).transpose(1, 2)   # (B, grid^2, 2c)
+        features = torch.cat([self.pool(a), self.pool(b)], dim=1).flatten(2).transpose(1, 2)   # (B, grid^2, 2c)
+        if self.keypoints:
+            points = self.spatial_softmax(a)[:, None].expand(-1, features.shape[1], -1)
+            features = torch.cat([features, points], dim=-1)
         return self.projector(features)
 
 
