@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import fcntl
 import json
 import math
 import sys
@@ -201,13 +202,21 @@ def train(config: TrainConfig, progress: bool = True, stop_after: int | None = N
     """Train (or resume) the run in ``config.out``; returns the policy.
 
     ``stop_after`` ends this call after that many steps in total, as a kill would (used to test
-    resuming); ``policy.safetensors`` is written only when ``config.steps`` are done.
+    resuming); ``policy.safetensors`` is written only when ``config.steps`` are done. A second process
+    training the same folder waits for the first (a file lock), then resumes from what it left.
     """
     config.validate()
-    if config.threads:
-        torch.set_num_threads(config.threads)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
+    with open(out / "run.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _train_locked(config, out, progress, stop_after, command)
+
+
+def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: int | None,
+                  command: str | None) -> TSMaskPolicy:
+    if config.threads:
+        torch.set_num_threads(config.threads)
     train_set, val_set = split_datasets(config)
     policy = make_policy(config, train_set)
     model = policy.model
