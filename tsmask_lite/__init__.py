@@ -6,7 +6,8 @@ Attention), ``vlm`` (the lite VLM and the backbone interface), ``decoding`` (ReM
 ``expert`` (the discrete diffusion action expert), ``model`` (backbone + expert), ``toy_task``
 (notebook 04), ``envs`` (LIBERO-mini in dm-control), ``data`` and ``collect`` (demonstrations),
 ``viewer`` (3D replays in viser), ``policy`` (observation to action chunk), ``train`` and
-``evaluate`` (the command lines of notebooks 06-07); helpers: ``runtime`` (rendering back-end, fast mode, seeds),
+``evaluate`` (the command lines of notebooks 06-07), ``ablations``, ``baselines`` (autoregressive
+and regression heads) and ``bench`` (speed); helpers: ``runtime`` (rendering back-end, fast mode, seeds),
 ``atomic``, ``checkpoint``, ``timing``, ``viz``, ``exercises``, ``synthetic``, ``vq_baseline``.
 """
 

@@ -1,0 +1,68 @@
+"""The autoregressive and regression baselines, and the speed benchmark's output."""
+
+import json
+
+import torch
+
+from helpers import tiny_batch, tiny_model
+from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
+from tsmask_lite.bench import CONTROL_TIMESTEP, main
+from tsmask_lite.train import train
+
+from test_policy_and_train import tiny_config
+
+
+def backbone_and_heads():
+    model, words = tiny_model(T=3, D=2)
+    out = model.backbone(tiny_batch(words))
+    torch.manual_seed(0)
+    return out, AutoregressiveHead(3, 2, width=32, num_layers=2, num_heads=4, num_bins=16).eval(), RegressionHead(3, 2, 32)
+
+
+def test_autoregressive_logits_are_causal():
+    out, ar, _ = backbone_and_heads()
+    tokens = torch.randint(0, 16, (3, 3, 2))
+    changed = tokens.clone()
+    changed[:, 1, 1] = (changed[:, 1, 1] + 5) % 16            # flat position 3
+    a, b = ar.logits(out, tokens).flatten(1, 2), ar.logits(out, changed).flatten(1, 2)
+    torch.testing.assert_close(a[:, :4], b[:, :4])             # positions <= 3 never see token 3
+    assert not torch.allclose(a[:, 4:], b[:, 4:])
+
+
+def test_cached_autoregressive_decoding_equals_recomputing_the_sequence():
+    out, ar, _ = backbone_and_heads()
+    cached = ar.decode(out)
+    tokens = torch.zeros(3, 3, 2, dtype=torch.long)
+    with torch.no_grad():
+        for n in range(6):                                    # greedy, recomputing everything each step
+            tokens.view(3, 6)[:, n] = ar.logits(out, tokens).flatten(1, 2)[:, n].argmax(-1)
+    assert torch.equal(cached, tokens)
+
+
+def test_regression_head_range_and_masked_l1():
+    out, _, regression = backbone_and_heads()
+    actions = regression(out)
+    assert actions.shape == (3, 3, 2) and actions.abs().max() <= 1
+    target = actions.detach().clone()
+    target[:, 2] += 0.5                                       # error only on the last step...
+    valid = torch.tensor([[True, True, False]] * 3)            # ...which is padding
+    assert regression.loss(out, target, valid).item() == 0
+    assert regression.loss(out, target).item() > 0
+
+
+def test_bench_command_writes_the_headline_keys(tmp_path):
+    out = tmp_path / "run"
+    train(tiny_config(out, steps=1, checkpoint_every=1), progress=False)
+    path = tmp_path / "bench.json"
+    main(["--checkpoint", str(out / "policy.safetensors"), "--repeats", "2", "--json", str(path)])
+    result = json.loads(path.read_text())
+    for key in ("remask_ms", "naive_remask_ms", "ar_ms", "regression_ms", "realtime_factor"):
+        assert result[key] > 0, key
+    assert result["realtime_factor"] == result["remask_ms"] / 1000 / (result["execute"] * CONTROL_TIMESTEP)
+    assert set(result["remask_ms_by_iters"]) == {"1", "2", "4", "8", "16"}
+
+
+def test_bench_control_rate_is_the_environments():
+    from tsmask_lite.envs.tasks import CONTROL_TIMESTEP as ENV_CONTROL_TIMESTEP
+
+    assert CONTROL_TIMESTEP == ENV_CONTROL_TIMESTEP
