@@ -159,3 +159,11 @@ def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
         "2d_lam0.5_aligned_seed0", "2d_lam0_aligned_seed0", "2d_lam1_aligned_seed0"]
     again = run_table("masks", base, seeds=[0], runs=tmp_path / "runs")     # its 2D run is reused, not retrained
     assert again["runs"]["2d"] == results["runs"]["lambda_0.5"]
+
+
+def test_tasks_field_restricts_training_to_those_tasks(tmp_path):
+    from tsmask_lite.train import split_datasets
+
+    train_set, val_set = split_datasets(tiny_config(tmp_path, tasks="spatial/left_cube_in_bin,object/red_cube_in_bin"))
+    assert {str(ep["task"]) for ep in train_set.episodes} == {"spatial/left_cube_in_bin", "object/red_cube_in_bin"}
+    assert val_set is None

@@ -69,6 +69,7 @@ class TrainConfig:
     T: int = 8
     num_iters: int = 8                # ReMask iterations at validation and in the saved policy
     execute: int = 4                  # actions executed per predicted chunk
+    tasks: str = ""                   # comma-separated task names to train on (empty: every task)
     val_episodes_per_task: int = 2    # the first N episodes of each task are held out
     val_windows: int = 512
     log_every: int = 50
@@ -115,8 +116,14 @@ def split_datasets(config: TrainConfig) -> tuple[DemonstrationDataset, Demonstra
         return int(Path(entry["file"]).stem.rsplit("__", 1)[1])
 
     held = config.val_episodes_per_task
-    train = DemonstrationDataset(config.data, T=config.T, select=lambda e: episode_number(e) >= held)
-    val = DemonstrationDataset(config.data, T=config.T, select=lambda e: episode_number(e) < held) if held else None
+    tasks = {t for t in config.tasks.split(",") if t}
+
+    def wanted(entry: dict) -> bool:
+        return not tasks or entry["task"] in tasks
+
+    train = DemonstrationDataset(config.data, T=config.T, select=lambda e: wanted(e) and episode_number(e) >= held)
+    val = (DemonstrationDataset(config.data, T=config.T, select=lambda e: wanted(e) and episode_number(e) < held)
+           if held else None)
     return train, val
 
 
