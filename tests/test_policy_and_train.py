@@ -167,3 +167,27 @@ def test_tasks_field_restricts_training_to_those_tasks(tmp_path):
     train_set, val_set = split_datasets(tiny_config(tmp_path, tasks="spatial/left_cube_in_bin,object/red_cube_in_bin"))
     assert {str(ep["task"]) for ep in train_set.episodes} == {"spatial/left_cube_in_bin", "object/red_cube_in_bin"}
     assert val_set is None
+
+
+def test_torchrun_two_processes_stay_in_sync(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "ddp"
+    args = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
+            "tsmask_lite.train", "--data", SAMPLE, "--out", str(out), "--steps", "4", "--batch-size", "4",
+            "--width", "32", "--num-layers", "1", "--num-heads", "2", "--channels", "8", "--num-action-queries", "2",
+            "--val-episodes-per-task", "0", "--log-every", "2", "--checkpoint-every", "2", "--warmup-steps", "1",
+            "--threads", "1"]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    sync = json.loads((out / "sync.json").read_text())
+    assert sync["world_size"] == 2 and sync["step"] == 4
+    assert sync["checksums"][0] == sync["checksums"][1]
+    _, meta = TSMaskPolicy.load(out / "policy.safetensors")
+    assert meta["training"]["processes"] == 2
+    single = train(tiny_config(tmp_path / "single", steps=4, batch_size=4, checkpoint_every=2, width=32,
+                               num_heads=2, warmup_steps=1), progress=False)
+    from tsmask_lite.train import parameter_checksums
+    assert parameter_checksums(single.model, 1)[0] != sync["checksums"][0]     # two processes saw more data

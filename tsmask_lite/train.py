@@ -20,6 +20,7 @@ import dataclasses
 import fcntl
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from tqdm.auto import tqdm
 
 from tsmask_lite.atomic import atomic_path
@@ -215,35 +217,80 @@ def train(config: TrainConfig, progress: bool = True, stop_after: int | None = N
     config.validate()
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
+    if int(os.environ.get("RANK", "0")) != 0:        # under torchrun only rank 0 holds the lock
+        return _train_locked(config, out, progress, stop_after, command)
     with open(out / "run.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         return _train_locked(config, out, progress, stop_after, command)
+
+
+class _LossModule(torch.nn.Module):
+    """The TS-Mask loss as a module's forward, so DistributedDataParallel can wrap it."""
+
+    def __init__(self, model: torch.nn.Module, config: TrainConfig) -> None:
+        super().__init__()
+        self.model, self.config = model, config
+
+    def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
+        c = self.config
+        return self.model.loss(batch, batch["tokens"], mask_scheme=c.mask_scheme, lam=c.lam, num_iters=c.num_iters,
+                               valid=batch["valid"], generator=generator, label_smoothing=c.label_smoothing,
+                               bin_sigma=c.bin_sigma)
+
+
+def _init_distributed() -> tuple[int, int, torch.device]:
+    """(rank, world size, device) from torchrun's environment; one process without it."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    device = torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return (dist.get_rank() if world > 1 else 0), world, device
+
+
+def parameter_checksums(model: torch.nn.Module, world: int) -> list[float]:
+    """The sum of every parameter, from each process (equal when the processes are in sync)."""
+    total = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum().reshape(1)
+    if world == 1:
+        return [total.item()]
+    gathered = [torch.zeros_like(total) for _ in range(world)]
+    dist.all_gather(gathered, total)
+    return [g.item() for g in gathered]
 
 
 def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: int | None,
                   command: str | None) -> TSMaskPolicy:
     if config.threads:
         torch.set_num_threads(config.threads)
+    rank, world, device = _init_distributed()
     train_set, val_set = split_datasets(config)
     policy = make_policy(config, train_set)
-    model = policy.model
+    model = policy.model.to(device)
+    runner = _LossModule(model, config)
+    if world > 1:
+        runner = torch.nn.parallel.DistributedDataParallel(runner, device_ids=[device.index] if device.type == "cuda" else None)
     decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and "embedding" not in n]
     no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "embedding" not in n)]
     # weight decay on matrices only, not on norms, biases and embeddings
     optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": config.weight_decay},
                                    {"params": no_decay, "weight_decay": 0.0}], lr=config.lr, betas=(0.9, 0.99))
     generator = torch.Generator().manual_seed(config.seed)
+    # one process: one generator for everything (so a resume is exact); several: the shared generator picks
+    # the global batch (each process takes its slice), a per-process one draws augmentation and masks
+    local = generator if world == 1 else torch.Generator().manual_seed(config.seed * 1000 + rank + 1)
     state_path, log_path = out / "state.safetensors", out / "log.jsonl"
     step, elapsed, log = 0, 0.0, []
     if state_path.exists():
         meta = _restore(state_path, policy, optimizer, generator, config)
         step, elapsed = meta["step"], meta["elapsed_s"]
         log = [r for r in read_log(log_path) if r["step"] <= step] if log_path.exists() else []
-    else:
+    elif rank == 0:
         with atomic_path(out / "config.json") as tmp:
             tmp.write_text(json.dumps(asdict(config), indent=1))
     end = config.steps if stop_after is None else min(config.steps, stop_after)
-    bar = tqdm(total=config.steps, initial=step, desc="train", disable=not progress)
+    bar = tqdm(total=config.steps, initial=step, desc="train", disable=not progress or rank != 0)
     window: dict[str, list[float]] = {"loss": [], "mask_loss": [], "unroll_loss": []}
     tick = time.perf_counter()
     model.train()
@@ -251,13 +298,11 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
         lr = learning_rate(config, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        idx = torch.randint(len(train_set), (config.batch_size,), generator=generator)
-        batch = train_set.batch(idx.numpy())
+        idx = torch.randint(len(train_set), (config.batch_size * world,), generator=generator)
+        batch = train_set.batch(idx[rank * config.batch_size:(rank + 1) * config.batch_size].numpy())
         for cam in CAMERAS:
-            batch[cam] = random_shift(batch[cam], config.augment_shift, generator)
-        losses = model.loss(batch, batch["tokens"], mask_scheme=config.mask_scheme, lam=config.lam,
-                            num_iters=config.num_iters, valid=batch["valid"], generator=generator,
-                            label_smoothing=config.label_smoothing, bin_sigma=config.bin_sigma)
+            batch[cam] = random_shift(batch[cam], config.augment_shift, local)
+        losses = runner({k: v.to(device) for k, v in batch.items()}, local)
         optimizer.zero_grad(set_to_none=True)
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
@@ -270,13 +315,13 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
             now = time.perf_counter()
             row = {"step": step, "lr": lr, **{k: float(np.mean(v)) for k, v in window.items()},
                    "elapsed_s": round(elapsed + now - tick, 2)}
-            if val_set is not None and (step % config.eval_every == 0 or step == config.steps):
+            if rank == 0 and val_set is not None and (step % config.eval_every == 0 or step == config.steps):
                 row.update(validation_metrics(policy, val_set, config.val_windows, config.seed))
                 model.train()
             log.append(row)
             bar.set_postfix(loss=f"{row['loss']:.3f}")
             window = {k: [] for k in window}
-        if step % config.checkpoint_every == 0 or step == end:
+        if rank == 0 and (step % config.checkpoint_every == 0 or step == end):
             now = time.perf_counter()
             elapsed, tick = elapsed + now - tick, now
             meta = {"kind": "train_state", "step": step, "elapsed_s": elapsed, "config": asdict(config)}
@@ -284,12 +329,22 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
             _write_log(log_path, log)
     bar.close()
     model.eval()
-    if step >= config.steps:
+    if world > 1:
+        checksums = parameter_checksums(model, world)
+        if rank == 0:
+            with atomic_path(out / "sync.json") as tmp:
+                tmp.write_text(json.dumps({"world_size": world, "step": step, "checksums": checksums}))
+        if len(set(checksums)) != 1:
+            raise RuntimeError(f"processes out of sync after {step} steps: parameter sums {checksums}")
+    if step >= config.steps and rank == 0:
         info = {"config": asdict(config), "steps": step, "wall_s": round(elapsed, 1),
-                "torch_threads": torch.get_num_threads(), "train_windows": len(train_set),
+                "torch_threads": torch.get_num_threads(), "processes": world, "train_windows": len(train_set),
                 "train_episodes": len(train_set.episodes), "final": log[-1] if log else {},
                 "command": command or "python -m tsmask_lite.train", "code_version": code_version()}
         policy.save(out / "policy.safetensors", training=info)
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
     return policy
 
 
@@ -330,8 +385,9 @@ def main(argv: list[str] | None = None) -> None:
     config = parse_config(argv)
     command = "python -m tsmask_lite.train " + " ".join(sys.argv[1:] if argv is None else argv)
     policy = train(config, command=command)
-    print(f"policy written to {Path(config.out) / 'policy.safetensors'} "
-          f"({policy.model.parameter_counts()['total']:,} parameters)")
+    if int(os.environ.get("RANK", "0")) == 0:
+            print(f"policy written to {Path(config.out) / 'policy.safetensors'} "
+              f"({policy.model.parameter_counts()['total']:,} parameters)")
 
 
 if __name__ == "__main__":
