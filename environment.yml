@@ -28,4 +28,5 @@ dependencies:
       - pyyaml>=6.0
       - packaging>=23.0
       - zstandard>=0.22
+      - transformers>=4.40
       - -e .

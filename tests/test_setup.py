@@ -23,7 +23,7 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 def _pyproject_requirements() -> dict[str, Requirement]:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     reqs = list(project["dependencies"])
-    for extra in ("course", "dev"):
+    for extra in ("course", "dev", "hf"):
         reqs += project["optional-dependencies"][extra]
     return {Requirement(r).name.lower(): Requirement(r) for r in reqs}
 
@@ -157,6 +157,7 @@ ALLOWED_IMPORTS = {
                               "tsmask_lite.train"},
     "tsmask_lite.baselines": {"tsmask_lite.vlm"},
     "tsmask_lite.bench": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.policy", "tsmask_lite.timing"},
+    "tsmask_lite.hf_backbone": {"tsmask_lite.vlm"},
     "tsmask_lite.toy_task": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
                              "tsmask_lite.model", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
 }

@@ -7,7 +7,7 @@ Attention), ``vlm`` (the lite VLM and the backbone interface), ``decoding`` (ReM
 (notebook 04), ``envs`` (LIBERO-mini in dm-control), ``data`` and ``collect`` (demonstrations),
 ``viewer`` (3D replays in viser), ``policy`` (observation to action chunk), ``train`` and
 ``evaluate`` (the command lines of notebooks 06-07), ``ablations``, ``baselines`` (autoregressive
-and regression heads) and ``bench`` (speed); helpers: ``runtime`` (rendering back-end, fast mode, seeds),
+and regression heads), ``bench`` (speed) and ``hf_backbone`` (a Hugging Face LM as the VLM); helpers: ``runtime`` (rendering back-end, fast mode, seeds),
 ``atomic``, ``checkpoint``, ``timing``, ``viz``, ``exercises``, ``synthetic``, ``vq_baseline``.
 """
 

@@ -1,0 +1,55 @@
+"""The Hugging Face causal-LM backbone, on a tiny randomly initialised Qwen2 (nothing downloaded)."""
+
+import torch
+
+from helpers import INSTRUCTIONS
+from tsmask_lite.expert import ActionExpert, ExpertConfig
+from tsmask_lite.hf_backbone import HFCausalLMBackbone
+from tsmask_lite.instruction import WordTokenizer
+from tsmask_lite.model import TSMaskModel
+
+
+def tiny_qwen2():
+    from transformers import Qwen2Config, Qwen2ForCausalLM
+
+    torch.manual_seed(0)
+    config = Qwen2Config(vocab_size=64, hidden_size=32, intermediate_size=64, num_hidden_layers=2,
+                         num_attention_heads=4, num_key_value_heads=2, max_position_embeddings=64)
+    return Qwen2ForCausalLM(config)
+
+
+def batch(words, n=3):
+    g = torch.Generator().manual_seed(0)
+    ids, pad = words.encode([INSTRUCTIONS[i % len(INSTRUCTIONS)] for i in range(n)])
+    return {"front": torch.randint(0, 256, (n, 3, 32, 32), generator=g, dtype=torch.uint8),
+            "wrist": torch.randint(0, 256, (n, 3, 32, 32), generator=g, dtype=torch.uint8),
+            "proprio": torch.randn(n, 4, generator=g), "instruction_ids": ids, "instruction_padding": pad}
+
+
+def test_qwen2_serves_as_the_backbone_of_the_ts_mask_model():
+    words = WordTokenizer.from_texts(INSTRUCTIONS)          # ids stand in for Qwen2 token ids here
+    backbone = HFCausalLMBackbone(tiny_qwen2(), image_size=32, channels=8, proprio_dim=4, num_action_queries=2,
+                                  max_words=words.max_len)
+    obs = batch(words)
+    out = backbone(obs)
+    assert out.num_layers == 2 and out.hidden_states[0].shape == (3, len(backbone.aq_index) + len(backbone.task_index), 32)
+    model = TSMaskModel(backbone, ActionExpert(ExpertConfig(T=4, D=3, width=32, num_heads=4, num_layers=2, cond_width=32)))
+    targets = torch.randint(0, 256, (3, 4, 3))
+    model.loss(obs, targets, generator=torch.Generator().manual_seed(0))["loss"].backward()
+    lm_grads = [p.grad for p in backbone.lm.parameters() if p.grad is not None]
+    assert lm_grads and any(g.abs().sum() > 0 for g in lm_grads), "gradients reach the language model"
+    tokens = model.decode(obs, num_iters=4, greedy=True)
+    assert tokens.shape == (3, 4, 3) and (tokens < 256).all()
+
+
+def test_action_queries_see_the_instruction_through_the_causal_lm():
+    words = WordTokenizer.from_texts(INSTRUCTIONS)
+    backbone = HFCausalLMBackbone(tiny_qwen2(), image_size=32, channels=8, proprio_dim=4, num_action_queries=2,
+                                  max_words=words.max_len).eval()
+    obs = batch(words, n=2)
+    other = dict(obs)
+    other["instruction_ids"], other["instruction_padding"] = words.encode([INSTRUCTIONS[2], INSTRUCTIONS[2]])
+    with torch.no_grad():
+        a, b = backbone(obs).hidden_states[-1], backbone(other).hidden_states[-1]
+    aq = backbone.aq_index
+    assert not torch.allclose(a[0, aq], b[0, aq]), "the last tokens (AQ) change with the instruction"
