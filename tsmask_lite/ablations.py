@@ -13,7 +13,6 @@ variant, the mean and a 95% t-interval over seeds.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from dataclasses import replace
@@ -21,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsmask_lite.atomic import atomic_path
+from tsmask_lite.atomic import write_json_atomic
 from tsmask_lite.train import TrainConfig, split_datasets, train, validation_metrics
 
 # table -> variant -> TrainConfig overrides
@@ -107,8 +106,7 @@ def main(argv: list[str] | None = None) -> None:
                        eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
     results = run_table(args.table, base, args.seeds, args.runs, args.episodes_per_task, args.workers)
     results["command"] = "python -m tsmask_lite.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
-    with atomic_path(args.json) as tmp:
-        tmp.write_text(json.dumps(results, indent=1))
+    write_json_atomic(args.json, results)
     for variant, stats in results["variants"].items():
         print(f"{variant:>14}: " + ", ".join(f"{k} {v['mean']:.4f}" for k, v in stats.items()))
 

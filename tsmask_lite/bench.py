@@ -20,10 +20,9 @@ import resource
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from tsmask_lite.atomic import atomic_path
+from tsmask_lite.atomic import write_json_atomic
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.policy import TSMaskPolicy
 from tsmask_lite.timing import median_ms
@@ -120,8 +119,7 @@ def main(argv: list[str] | None = None) -> None:
     result["command"] = "python -m tsmask_lite.bench " + " ".join(sys.argv[1:] if argv is None else argv)
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=1))
     if args.json:
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(result, indent=1))
+        write_json_atomic(args.json, result)
 
 
 if __name__ == "__main__":

@@ -16,20 +16,14 @@ show recoveries from small errors with correct labels.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from tsmask_lite.atomic import atomic_path
+from tsmask_lite.atomic import save_npz_atomic, write_json_atomic
 from tsmask_lite.runtime import configure_rendering
-
-
-def _write_json_atomic(path: Path, data: dict) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=1))
 
 
 def expert_check(tasks: list[str], episodes: int, seed: int) -> dict:
@@ -87,13 +81,6 @@ def record_episode(env, seed: int, noise: float) -> dict:
             "seed": np.array(seed)}
 
 
-def _save_npz_atomic(path: Path, arrays: dict) -> None:
-    import numpy as np
-
-    with atomic_path(path, suffix=".tmp.npz") as tmp:
-        np.savez_compressed(tmp, **arrays)
-
-
 def _collect_job(job: tuple) -> str:
     task, episode, seed, noise, image_size, out = job
     from tsmask_lite.envs import make
@@ -101,7 +88,7 @@ def _collect_job(job: tuple) -> str:
     path = episode_path(Path(out), task, episode)
     if not path.exists():
         env = make(task, seed=seed, image_size=image_size)
-        _save_npz_atomic(path, record_episode(env, seed, noise))
+        save_npz_atomic(path, record_episode(env, seed, noise))
     return str(path)
 
 
@@ -140,7 +127,7 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
                 "normalizer": ActionNormalizer.fit(np.concatenate(actions), method="quantile").to_dict(),
                 "instructions": sorted(instructions),
                 "command": "python -m tsmask_lite.collect " + " ".join(sys.argv[1:]), "episodes": episodes_meta}
-    _write_json_atomic(out / "manifest.json", manifest)
+    write_json_atomic(out / "manifest.json", manifest)
     return manifest
 
 
@@ -173,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
         for name, r in results["tasks"].items():
             print(f"{name:>42}: success {r['success_rate']:.2f} over {r['episodes']} episodes, {r['mean_steps']:.0f} steps")
         if args.json:
-            _write_json_atomic(args.json, results)
+            write_json_atomic(args.json, results)
         return
     start = time.perf_counter()
     manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size, args.workers)

@@ -12,7 +12,6 @@ environments (the VLM still runs once per chunk per environment).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -23,7 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from tsmask_lite.atomic import atomic_path
+from tsmask_lite.atomic import atomic_path, save_npz_atomic, write_json_atomic
 from tsmask_lite.collect import episode_seed
 from tsmask_lite.envs import SUITES, list_tasks, make
 from tsmask_lite.envs.tasks import MAX_STEP
@@ -106,10 +105,7 @@ def save_rollout(path: str | Path, result: dict) -> Path:
     arrays = {k: result[k] for k in ("front", "wrist", "proprio", "actions", "qpos", "instruction", "task",
                                      "predicted_path")}
     arrays.update(success=result["success_flag"], seed=np.array(result["seed"]))
-    path = Path(path)
-    with atomic_path(path, suffix=".tmp.npz") as tmp:
-        np.savez_compressed(tmp, **arrays)
-    return path
+    return save_npz_atomic(path, arrays)
 
 
 def save_video(path: str | Path, frames: np.ndarray, fps: float = 20.0) -> Path:
@@ -273,8 +269,7 @@ def main(argv: list[str] | None = None) -> None:
     print("suites: " + ", ".join(f"{s} {r:.3f}" for s, r in summary["suites"].items())
           + f"; average {summary['average_success']:.3f} over {summary['episodes']} episodes")
     if args.json:
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(summary, indent=1))
+        write_json_atomic(args.json, summary)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import torch
 import torch.distributed as dist
 from tqdm.auto import tqdm
 
-from tsmask_lite.atomic import atomic_path
+from tsmask_lite.atomic import atomic_path, write_json_atomic
 from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.data import DemonstrationDataset
 from tsmask_lite.expert import ExpertConfig
@@ -287,8 +287,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
         step, elapsed = meta["step"], meta["elapsed_s"]
         log = [r for r in read_log(log_path) if r["step"] <= step] if log_path.exists() else []
     elif rank == 0:
-        with atomic_path(out / "config.json") as tmp:
-            tmp.write_text(json.dumps(asdict(config), indent=1))
+        write_json_atomic(out / "config.json", asdict(config))
     end = config.steps if stop_after is None else min(config.steps, stop_after)
     bar = tqdm(total=config.steps, initial=step, desc="train", disable=not progress or rank != 0)
     window: dict[str, list[float]] = {"loss": [], "mask_loss": [], "unroll_loss": []}
@@ -332,8 +331,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
     if world > 1:
         checksums = parameter_checksums(model, world)
         if rank == 0:
-            with atomic_path(out / "sync.json") as tmp:
-                tmp.write_text(json.dumps({"world_size": world, "step": step, "checksums": checksums}))
+            write_json_atomic(out / "sync.json", {"world_size": world, "step": step, "checksums": checksums})
         if len(set(checksums)) != 1:
             raise RuntimeError(f"processes out of sync after {step} steps: parameter sums {checksums}")
     if step >= config.steps and rank == 0:
