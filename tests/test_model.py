@@ -158,3 +158,64 @@ def test_keypoints_switch_keeps_the_token_shapes():
                                 num_layers=1, num_heads=4, proprio_dim=5, keypoints=keypoints))
         out = vlm(batch)
         assert out.hidden_states[0].shape == (3, vlm.num_tokens, 32)
+
+
+def test_cell_tokens_hold_their_cells_feature_map_and_average_pooling_loses_the_position():
+    from tsmask_lite.vlm import TwinImageEncoder, VLMConfig
+
+    x = torch.arange(2 * 3 * 8 * 8, dtype=torch.float32).view(2, 3, 8, 8)
+    cells = TwinImageEncoder(VLMConfig(vocab_size=4, channels=3, image_grid=2))._cells(x)
+    assert cells.shape == (2, 4, 3 * 4 * 4)
+    # token 1 is the top-right cell (row-major): rows 0-3, columns 4-7, every channel
+    torch.testing.assert_close(cells[:, 1], x[:, :, :4, 4:].flatten(1))
+    moved = torch.zeros(1, 1, 8, 8)
+    moved[0, 0, 0, 0] = 1.0
+    other = torch.zeros(1, 1, 8, 8)
+    other[0, 0, 3, 3] = 1.0                     # same cell, another position
+    average = TwinImageEncoder(VLMConfig(vocab_size=4, channels=1, image_grid=2, pooling="average"))
+    cell = TwinImageEncoder(VLMConfig(vocab_size=4, channels=1, image_grid=2))
+    assert torch.equal(average._cells(moved), average._cells(other))
+    assert not torch.equal(cell._cells(moved), cell._cells(other))
+
+
+def test_image_grid_and_pooling_are_checked():
+    from tsmask_lite.vlm import TwinImageEncoder, VLMConfig
+
+    with pytest.raises(ValueError, match="multiple of image_grid"):
+        TwinImageEncoder(VLMConfig(vocab_size=4, image_size=64, image_grid=3))
+    with pytest.raises(ValueError, match="pooling"):
+        TwinImageEncoder(VLMConfig(vocab_size=4, pooling="max"))
+
+
+def test_proprioception_is_standardised_with_the_configured_statistics():
+    from tsmask_lite.vlm import ProprioEncoder, VLMConfig
+
+    config = VLMConfig(vocab_size=4, width=8, proprio_dim=2, proprio_mean=(0.1, -2.0), proprio_std=(0.05, 4.0))
+    encoder = ProprioEncoder(config)
+    raw = torch.tensor([[0.15, 2.0]])                        # one standard deviation above the mean in both
+    expected = encoder.weight.sum(1) + encoder.bias
+    torch.testing.assert_close(encoder(raw)[0, 0], expected)
+    assert "mean" not in encoder.state_dict()                # statistics travel in the config, not the weights
+    assert VLMConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="proprio_std"):
+        ProprioEncoder(VLMConfig(vocab_size=4, proprio_dim=2, proprio_std=(1.0, 0.0)))
+    with pytest.raises(ValueError, match="proprio_mean has 1 values"):
+        ProprioEncoder(VLMConfig(vocab_size=4, proprio_dim=2, proprio_mean=(1.0,)))
+    with pytest.raises(ValueError, match="NaN"):
+        encoder(torch.tensor([[float("nan"), 0.0]]))
+
+
+def test_aq_readout_adds_a_position_specific_read_out_of_the_vision_tokens_to_the_queries():
+    from tsmask_lite.vlm import LiteVLM, VLMConfig
+
+    _, words = tiny_model()
+    batch = tiny_batch(words)
+    config = dict(vocab_size=words.size, max_words=words.max_len, image_size=32, channels=8, width=32, num_layers=1,
+                  num_heads=4, proprio_dim=5)
+    plain, readout = LiteVLM(VLMConfig(**config)), LiteVLM(VLMConfig(**config, aq_readout=True))
+    assert plain.aq_readout is None and plain.num_tokens == readout.num_tokens
+    n_image = 2 * readout.config.image_grid ** 2
+    assert readout.aq_readout.in_features == n_image * 32
+    out = readout(batch)
+    out.hidden_states[0][:, readout.aq_index].sum().backward()
+    assert readout.aq_readout.weight.grad.abs().sum() > 0

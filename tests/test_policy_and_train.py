@@ -46,6 +46,13 @@ def test_training_writes_policy_log_and_config(trained):
     assert meta["training"]["steps"] == 6 and meta["training"]["config"]["width"] == 32
     assert meta["code_version"].startswith("0.")
     assert policy.words.vocabulary == trained[1].words.vocabulary
+    # the proprioception statistics of the training data travel with the checkpoint
+    from tsmask_lite.data import DemonstrationDataset
+
+    mean, std = DemonstrationDataset(SAMPLE).proprio_statistics()      # no hold-out in tiny_config
+    np.testing.assert_allclose(policy.model.backbone.proprio_proj.mean.numpy(), mean, rtol=1e-6)
+    np.testing.assert_allclose(policy.model.backbone.proprio_proj.std.numpy(), std, rtol=1e-6)
+    assert min(std) > 1e-3 and meta["vlm"]["proprio_std"] == pytest.approx(std)
 
 
 def test_policy_predicts_real_action_chunks_within_the_normaliser_range(trained):

@@ -75,7 +75,7 @@ def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episo
                 row.update(average_success=summary["average_success"], suites=summary["suites"])
             rows.append(row)
         results["runs"][variant] = rows
-        keys = [k for k in rows[0] if k not in ("seed", "suites")]
+        keys = [k for k in rows[0] if k not in ("seed", "suites", "val_mae_per_dim")]
         results["variants"][variant] = {k: mean_interval([r[k] for r in rows]) for k in keys}
         if episodes_per_task:
             for suite in rows[0]["suites"]:

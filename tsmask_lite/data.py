@@ -108,6 +108,12 @@ class DemonstrationDataset(torch.utils.data.Dataset):
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.batch([item]).items()}
 
+    def proprio_statistics(self, floor: float = 1e-3) -> tuple[list[float], list[float]]:
+        """Per-dimension mean and standard deviation (at least ``floor``) of the proprioception,
+        for the lite VLM's ``ProprioEncoder``."""
+        proprio = self.frames["proprio"].astype(np.float64)
+        return proprio.mean(0).tolist(), np.maximum(proprio.std(0), floor).tolist()
+
     def chunks_crossing_end(self) -> float:
         """Share of windows whose T actions run past the episode end (and are padded)."""
         return float(np.mean(np.arange(len(self)) + self.T > self.end))

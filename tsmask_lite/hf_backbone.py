@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from tsmask_lite.vlm import BackboneOutput, TwinImageEncoder, VLMConfig, _as_float_image
+from tsmask_lite.vlm import BackboneOutput, ProprioEncoder, TwinImageEncoder, VLMConfig, _as_float_image
 
 
 class HFCausalLMBackbone(nn.Module):
@@ -35,7 +35,7 @@ class HFCausalLMBackbone(nn.Module):
                                 proprio_dim=proprio_dim, width=width, num_layers=self.num_layers,
                                 num_action_queries=num_action_queries)
         self.image_encoder = TwinImageEncoder(self.config) if cameras else None
-        self.proprio_proj = nn.Linear(proprio_dim, width) if proprio_dim else None
+        self.proprio_proj = ProprioEncoder(self.config) if proprio_dim else None
         self.action_queries = nn.Parameter(torch.randn(num_action_queries, width) * 0.02)
         n_image = len(cameras) * image_grid ** 2
         n_task = n_image + max_words
@@ -68,7 +68,7 @@ class HFCausalLMBackbone(nn.Module):
         parts.append(words)
         padding.append(word_pad)
         if self.proprio_proj is not None:
-            parts.append(self.proprio_proj(batch["proprio"].float()).unsqueeze(1))
+            parts.append(self.proprio_proj(batch["proprio"]).to(words.dtype))
             padding.append(torch.zeros(b, 1, dtype=torch.bool, device=ids.device))
         parts.append(self.action_queries.expand(b, -1, -1).to(words.dtype))
         padding.append(torch.zeros(b, cfg.num_action_queries, dtype=torch.bool, device=ids.device))

@@ -120,7 +120,7 @@ class TSMaskPolicy:
         if meta.get("kind") != "tsmask_policy":
             raise ValueError(f"checkpoint {path} is not a TS-Mask policy (kind {meta.get('kind')!r})")
         try:
-            vlm = VLMConfig(**{**meta["vlm"], "cameras": tuple(meta["vlm"]["cameras"])})
+            vlm = VLMConfig.from_dict(meta["vlm"])
             model = build_model(vlm, ExpertConfig(**meta["expert"]))
             model.load_state_dict(state)
             words = WordTokenizer.from_dict(meta["words"])

@@ -172,7 +172,7 @@ def load_toy_model(path: str | Path) -> tuple[TSMaskModel, ToyTrajectoryTask, di
     """Rebuild a toy model saved by ``save_toy_model``; returns (model, task, training info)."""
     state, meta = load_checkpoint(path)
     try:
-        vlm_cfg = VLMConfig(**{**meta["vlm"], "cameras": tuple(meta["vlm"]["cameras"])})
+        vlm_cfg = VLMConfig.from_dict(meta["vlm"])
         model = TSMaskModel(LiteVLM(vlm_cfg), ActionExpert(ExpertConfig(**meta["expert"])))
         model.load_state_dict(state)
     except (KeyError, TypeError, RuntimeError) as exc:

@@ -68,6 +68,8 @@ class TrainConfig:
     num_action_queries: int = 4
     film: bool = True
     keypoints: bool = False           # spatial-softmax keypoints in the image encoder (see vlm.py)
+    pooling: str = "cells"            # image tokens keep their cell's feature map ("cells") or average it
+    aq_readout: bool = False          # Action Queries start from a read-out of all vision tokens (see vlm.py)
     T: int = 8
     num_iters: int = 8                # ReMask iterations at validation and in the saved policy
     execute: int = 4                  # actions executed per predicted chunk
@@ -133,12 +135,14 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
     """A freshly initialised policy sized by ``config`` for ``dataset``'s vocabulary and actions."""
     torch.manual_seed(config.seed)
     proprio_dim = dataset.frames["proprio"].shape[1]
+    proprio_mean, proprio_std = dataset.proprio_statistics()
     vlm = VLMConfig(vocab_size=dataset.words.size, max_words=dataset.words.max_len, cameras=CAMERAS,
                     image_size=dataset.frames["front"].shape[1], image_grid=config.image_grid,
                     channels=config.channels, proprio_dim=proprio_dim, width=config.width,
                     num_layers=config.num_layers, num_heads=config.num_heads,
                     num_action_queries=config.num_action_queries, film=config.film,
-                    keypoints=config.keypoints)
+                    keypoints=config.keypoints, pooling=config.pooling, aq_readout=config.aq_readout,
+                    proprio_mean=tuple(proprio_mean), proprio_std=tuple(proprio_std))
     expert = ExpertConfig(T=config.T, D=dataset.actions.shape[1], width=config.width, num_heads=config.num_heads,
                           num_layers=config.num_layers, cond_width=config.width, layer_aligned=config.layer_aligned)
     return TSMaskPolicy(build_model(vlm, expert), dataset.normalizer, dataset.words, num_iters=config.num_iters,
@@ -156,7 +160,9 @@ def validation_metrics(policy: TSMaskPolicy, dataset: DemonstrationDataset, wind
     tokens = policy.predict_tokens(batch)
     valid = batch["valid"][..., None].expand_as(tokens)
     decoded = policy.tokenizer.decode(tokens)
-    return {"val_mae": (decoded - batch["actions"]).abs()[valid].mean().item(),
+    error = (decoded - batch["actions"]).abs()
+    per_dim = [error[..., d][valid[..., d]].mean().item() for d in range(error.shape[-1])]
+    return {"val_mae": error[valid].mean().item(), "val_mae_per_dim": per_dim,
             "val_token_acc": (tokens == batch["tokens"])[valid].float().mean().item(),
             "val_within_2": ((tokens - batch["tokens"]).abs() <= 2)[valid].float().mean().item()}
 

@@ -12,7 +12,13 @@ features per image with an MLP projector into a Qwen2.5-0.5B. Here, at small sca
   language and vision by attention; a tiny model trained from scratch learned to ignore the
   instruction without this (DESIGN.md section 7). ``film=False`` turns it off for comparison;
 * the instruction is embedded word by word (``instruction.WordTokenizer``), proprioception is one
-  token, the Action Queries are appended, and L bidirectional transformer layers follow.
+  token (standardised with the training data's statistics, ``ProprioEncoder``), the Action Queries
+  are appended, and L bidirectional transformer layers follow;
+* ``aq_readout=True`` (off by default, a course-scale addition): the Action Queries start from a
+  linear read-out of all vision tokens, so the AQ stream knows *which* token saw what. Measured on
+  one task (``object/red_cube_in_bin``, 900 steps, L1 regression of the next action from the AQ
+  states): the x error stays at 0.33 (the median predictor's 0.36) when the queries must learn to
+  find the cube by attention, and falls to 0.10 with the read-out.
 
 Any backbone that returns a ``BackboneOutput`` (per-layer states plus which positions are task
 tokens and which are AQ tokens) can condition the action expert, so a pretrained model can be
@@ -76,13 +82,24 @@ class VLMConfig:
     num_action_queries: int = 4
     film: bool = True
     keypoints: bool = False        # add spatial-softmax keypoints (expected x, y per channel) to every patch
+    pooling: str = "cells"         # "cells": each token keeps its cell's feature map; "average": mean-pool it
+    aq_readout: bool = False       # Action Queries start from a linear read-out of all vision tokens
+    proprio_mean: tuple[float, ...] = ()   # proprioception statistics of the training data (empty: 0 and 1)
+    proprio_std: tuple[float, ...] = ()
     dropout: float = 0.0
 
     def to_dict(self) -> dict:
         """Plain dict (cameras as a list)."""
         data = asdict(self)
         data["cameras"] = list(self.cameras)
+        data["proprio_mean"], data["proprio_std"] = list(self.proprio_mean), list(self.proprio_std)
         return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "VLMConfig":
+        """Inverse of ``to_dict``. Configs saved before ``pooling`` existed used average pooling."""
+        tuples = {k: tuple(data[k]) for k in ("cameras", "proprio_mean", "proprio_std") if k in data}
+        return cls(**{"pooling": "average", **data, **tuples})
 
 
 class FiLM(nn.Module):
@@ -100,19 +117,69 @@ class FiLM(nn.Module):
         return x * (1 + gamma) + beta
 
 
+class ProprioEncoder(nn.Linear):
+    """The proprioception token: standardise with the training data's statistics, then project.
+
+    Raw proprioception mixes units (metres, around 0.1, and a 0/1 gripper flag); fed through a
+    Linear as it is, the end-effector position barely moves the token, and the policy cannot tell
+    where its hand is. The statistics come from the config (so the checkpoint's JSON carries them);
+    empty statistics mean no scaling.
+    """
+
+    def __init__(self, config: VLMConfig) -> None:
+        super().__init__(config.proprio_dim, config.width)
+        dim = config.proprio_dim
+        for name, values, default in (("mean", config.proprio_mean, 0.0), ("std", config.proprio_std, 1.0)):
+            if values and len(values) != dim:
+                raise ValueError(f"proprio_{name} has {len(values)} values, proprio_dim is {dim}")
+            self.register_buffer(name, torch.tensor(values or [default] * dim, dtype=torch.float32), persistent=False)
+        if (self.std <= 0).any():
+            raise ValueError(f"proprio_std must be positive, got {list(config.proprio_std)}")
+
+    def forward(self, proprio: torch.Tensor) -> torch.Tensor:
+        """(B, proprio_dim) raw proprioception to (B, 1, width)."""
+        if proprio.dim() != 2 or proprio.shape[1] != self.in_features:
+            raise ValueError(f"proprio must be (batch, {self.in_features}), got {tuple(proprio.shape)}")
+        if not torch.isfinite(proprio).all():
+            raise ValueError("proprio contains NaN or inf")
+        return super().forward((proprio.float() - self.mean) / self.std).unsqueeze(1)
+
+
 class TwinImageEncoder(nn.Module):
-    """Two small CNN branches per image, fused per patch by an MLP projector into the model width."""
+    """Two small CNN branches per image, fused per patch by an MLP projector into the model width.
+
+    Both branches end in an (H/8) x (W/8) feature map, cut into ``image_grid`` x ``image_grid``
+    cells, one token each. With ``pooling="cells"`` a token reads its whole cell (channels times
+    positions), so where a cube lies inside the cell survives; ``"average"`` mean-pools the cell,
+    which keeps only which quarter of the image it is in (the first shipped policy did that and
+    could not localise the cubes).
+    """
 
     def __init__(self, config: VLMConfig) -> None:
         super().__init__()
         c, w = config.channels, config.width
-        self.film = config.film
+        side = config.image_size // 8
+        if config.image_size % 8 or side % config.image_grid:
+            raise ValueError(f"image_size / 8 = {config.image_size / 8} must be a multiple of image_grid "
+                             f"{config.image_grid}")
+        if config.pooling not in ("cells", "average"):
+            raise ValueError(f"pooling must be 'cells' or 'average', got {config.pooling!r}")
+        self.film, self.grid, self.pooling = config.film, config.image_grid, config.pooling
         self.conv_stack = nn.ModuleList([nn.Conv2d(3, c, 3, 2, 1), nn.Conv2d(c, c, 3, 2, 1), nn.Conv2d(c, c, 3, 2, 1)])
         self.patchify = nn.ModuleList([nn.Conv2d(3, c, 8, 8), nn.Conv2d(c, c, 1)])
         self.films = nn.ModuleList([FiLM(w, c) for _ in range(len(self.conv_stack) + len(self.patchify))])
-        self.pool = nn.AdaptiveAvgPool2d(config.image_grid)
         self.keypoints = config.keypoints
-        self.projector = nn.Sequential(nn.Linear((4 if self.keypoints else 2) * c, w), nn.GELU(), nn.Linear(w, w))
+        per_cell = (side // self.grid) ** 2 if self.pooling == "cells" else 1
+        self.projector = nn.Sequential(nn.Linear(2 * c * per_cell + (2 * c if self.keypoints else 0), w), nn.GELU(),
+                                       nn.Linear(w, w))
+
+    def _cells(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, S, S) feature map to (B, grid^2, features) tokens, one per cell, row-major."""
+        b, c, s, _ = x.shape
+        g, k = self.grid, s // self.grid
+        if self.pooling == "average":
+            return x.view(b, c, g, k, g, k).mean(dim=(3, 5)).flatten(2).transpose(1, 2)
+        return x.view(b, c, g, k, g, k).permute(0, 2, 4, 1, 3, 5).reshape(b, g * g, c * k * k)
 
     def _branch(self, layers: nn.ModuleList, films, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         for conv, film in zip(layers, films):
@@ -135,7 +202,7 @@ class TwinImageEncoder(nn.Module):
         n = len(self.conv_stack)
         a = self._branch(self.conv_stack, self.films[:n], image, cond)
         b = self._branch(self.patchify, self.films[n:], image, cond)
-        features = torch.cat([self.pool(a), self.pool(b)], dim=1).flatten(2).transpose(1, 2)   # (B, grid^2, 2c)
+        features = torch.cat([self._cells(a), self._cells(b)], dim=-1)                   # (B, grid^2, features)
         if self.keypoints:
             points = self.spatial_softmax(a)[:, None].expand(-1, features.shape[1], -1)
             features = torch.cat([features, points], dim=-1)
@@ -169,9 +236,10 @@ class LiteVLM(nn.Module):
         self.word_embedding = nn.Embedding(config.vocab_size, w)
         self.image_encoder = TwinImageEncoder(config) if config.cameras else None
         self.camera_embedding = nn.Parameter(torch.zeros(len(config.cameras), 1, w))
-        self.proprio_proj = nn.Linear(config.proprio_dim, w) if config.proprio_dim else None
+        self.proprio_proj = ProprioEncoder(config) if config.proprio_dim else None
         self.action_queries = nn.Parameter(torch.randn(config.num_action_queries, w) * 0.02)
         n_image = len(config.cameras) * config.image_grid ** 2
+        self.aq_readout = nn.Linear(n_image * w, config.num_action_queries * w) if config.aq_readout and n_image else None
         n_proprio = 1 if config.proprio_dim else 0
         self.num_tokens = n_image + config.max_words + n_proprio + config.num_action_queries
         self.position_embedding = nn.Parameter(torch.randn(self.num_tokens, w) * 0.02)
@@ -210,14 +278,14 @@ class LiteVLM(nn.Module):
         parts.append(words)
         padding.append(word_pad)
         if cfg.proprio_dim:
-            proprio = batch["proprio"]
-            if proprio.shape != (b, cfg.proprio_dim):
-                raise ValueError(f"proprio must be (batch, {cfg.proprio_dim}), got {tuple(proprio.shape)}")
-            if not torch.isfinite(proprio).all():
-                raise ValueError("proprio contains NaN or inf")
-            parts.append(self.proprio_proj(proprio.float()).unsqueeze(1))
+            if batch["proprio"].shape[0] != b:
+                raise ValueError(f"proprio has batch {batch['proprio'].shape[0]}, the instruction {b}")
+            parts.append(self.proprio_proj(batch["proprio"]))
             padding.append(torch.zeros(b, 1, dtype=torch.bool, device=ids.device))
-        parts.append(self.action_queries.expand(b, -1, -1))
+        queries = self.action_queries.expand(b, -1, -1)
+        if self.aq_readout is not None:
+            queries = queries + self.aq_readout(torch.cat(parts[:len(cfg.cameras)], dim=1).flatten(1)).view_as(queries)
+        parts.append(queries)
         padding.append(torch.zeros(b, cfg.num_action_queries, dtype=torch.bool, device=ids.device))
         x = torch.cat(parts, dim=1) + self.position_embedding
         if cfg.film:
