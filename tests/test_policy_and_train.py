@@ -198,3 +198,20 @@ def test_torchrun_two_processes_stay_in_sync(tmp_path):
                                num_heads=2, warmup_steps=1), progress=False)
     from tsmask_lite.train import parameter_checksums
     assert parameter_checksums(single.model, 1)[0] != sync["checksums"][0]     # two processes saw more data
+
+
+def test_probe_fits_a_linear_read_out_from_the_chosen_states(tmp_path):
+    from tsmask_lite.probe import main, run_probe
+
+    config = tiny_config(tmp_path, augment_shift=0)
+    for readout in ("aq", "all"):
+        result = run_probe(config, readout, steps=4, eval_every=2)
+        assert [row["step"] for row in result["curve"]] == [2, 4]
+        assert all(len(row["val_mae_per_dim"]) == 4 and np.isfinite(row["val_mae_per_dim"]).all()
+                   for row in result["curve"])
+    with pytest.raises(ValueError, match="unknown readout"):
+        run_probe(config, "cls", steps=1, eval_every=1)
+    out = tmp_path / "probe.json"
+    main(["--data", SAMPLE, "--tasks", "", "--steps", "2", "--eval-every", "1", "--batch-size", "4",
+          "--val-episodes-per-task", "0", "--json", str(out)])
+    assert json.loads(out.read_text())["readout"] == "aq"
