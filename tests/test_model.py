@@ -219,3 +219,51 @@ def test_aq_readout_adds_a_position_specific_read_out_of_the_vision_tokens_to_th
     out = readout(batch)
     out.hidden_states[0][:, readout.aq_index].sum().backward()
     assert readout.aq_readout.weight.grad.abs().sum() > 0
+
+
+def _model_with(**expert_switches):
+    from tsmask_lite.expert import ActionExpert, ExpertConfig
+    from tsmask_lite.model import TSMaskModel
+
+    model, words = tiny_model()
+    expert = ActionExpert(ExpertConfig(T=4, D=3, width=32, num_heads=4, num_layers=2, cond_width=32,
+                                       num_aq=3, **expert_switches))          # 2 Action Queries + proprio
+    return TSMaskModel(model.backbone, expert), words
+
+
+def test_aq_summary_reaches_every_action_token_and_checks_the_stream_length():
+    from tsmask_lite.expert import ActionExpert, ExpertConfig
+
+    model, words = _model_with(aq_summary=True)
+    out = model.backbone(tiny_batch(words))
+    condition = model.expert.condition(out)
+    assert condition[0].aq_summary.shape == (3, 32) and all(c.aq_summary is None for c in condition[1:])
+    tokens = torch.full((3, 4, 3), model.mask_id)
+    base = model.expert(tokens, condition)
+    shifted = [condition[0].__class__(**{**vars(condition[0]), "aq_summary": condition[0].aq_summary + 1}),
+               *condition[1:]]
+    assert not torch.allclose(model.expert(tokens, shifted), base)
+    with pytest.raises(ValueError, match="num_aq"):
+        ActionExpert(ExpertConfig(T=4, D=3, width=32, num_heads=4, num_layers=2, cond_width=32, aq_summary=True))
+    wrong, _ = _model_with(aq_summary=True)
+    wrong.expert.config.num_aq = 5
+    with pytest.raises(ValueError, match="AQ stream has 3 tokens"):
+        wrong.expert.condition(out)
+
+
+def test_auxiliary_regression_adds_an_l1_term_that_trains_the_backbone():
+    model, words = _model_with(aux_regression=True)
+    batch = tiny_batch(words)
+    targets = torch.randint(0, 256, (3, 4, 3))
+    actions = torch.rand(3, 4, 3) * 2 - 1
+    with pytest.raises(ValueError, match="normalised actions"):
+        model.loss(batch, targets, generator=torch.Generator().manual_seed(0))
+    losses = model.loss(batch, targets, generator=torch.Generator().manual_seed(0), actions=actions, aux_weight=0.5)
+    assert losses["aux_loss"] > 0
+    torch.testing.assert_close(losses["loss"], (losses["mask_loss"] + 0.5 * losses["unroll_loss"]) / 1.5
+                               + 0.5 * losses["aux_loss"])
+    losses["loss"].backward()
+    assert model.aux_head[1].weight.grad.abs().sum() > 0
+    assert model.backbone.image_encoder.conv_stack[0].weight.grad.abs().sum() > 0
+    counts = model.parameter_counts()
+    assert counts["total"] == counts["backbone"] + counts["expert"] + counts["aux_head"]

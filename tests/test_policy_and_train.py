@@ -215,3 +215,16 @@ def test_probe_fits_a_linear_read_out_from_the_chosen_states(tmp_path):
     main(["--data", SAMPLE, "--tasks", "", "--steps", "2", "--eval-every", "1", "--batch-size", "4",
           "--val-episodes-per-task", "0", "--json", str(out)])
     assert json.loads(out.read_text())["readout"] == "aq"
+
+
+def test_course_scale_switches_train_log_and_reload(tmp_path):
+    config = tiny_config(tmp_path, aq_readout=True, aq_summary=True, aux_weight=0.5)
+    policy = train(config, progress=False)
+    rows = read_log(tmp_path / "log.jsonl")
+    assert all(r["aux_loss"] > 0 for r in rows)
+    loaded, meta = TSMaskPolicy.load(tmp_path / "policy.safetensors")
+    assert meta["expert"]["aux_regression"] and meta["expert"]["aq_summary"] and meta["vlm"]["aq_readout"]
+    assert loaded.model.aux_head is not None and loaded.model.backbone.aq_readout is not None
+    obs = observations(2)
+    np.testing.assert_array_equal(loaded.predict(obs, ["put the red cube in the bin"] * 2),
+                                  policy.predict(obs, ["put the red cube in the bin"] * 2))

@@ -59,6 +59,7 @@ class ConditionKV:
     """Keys and values of the AQ and task streams for one Bridge Attention layer, RoPE applied.
 
     ``task_padding`` (batch, N_task) is True at padded task tokens (they get no attention).
+    ``aq_summary`` (batch, width), when the expert uses one, is added to every action token's input.
     """
 
     k_aq: torch.Tensor
@@ -66,6 +67,7 @@ class ConditionKV:
     k_task: torch.Tensor
     v_task: torch.Tensor
     task_padding: torch.Tensor | None
+    aq_summary: torch.Tensor | None = None
 
 
 class BridgeAttention(nn.Module):

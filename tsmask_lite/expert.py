@@ -6,11 +6,15 @@ dimension-index embedding. "We construct an L-layer discrete diffusion action ex
 the corresponding layers of the backbone network": block l (Bridge Attention + FFN) takes its AQ and
 task keys/values from VLM layer l (``layer_aligned=True``). ``layer_aligned=False`` conditions every
 block on the last VLM layer only: the ablation the paper's bridge argues against.
+
+``aq_summary=True`` (off by default; not in the paper) adds a linear read-out of the last layer's AQ
+stream to every action token's input embedding, a direct path that does not depend on attention
+learning to find the Action Queries (see README, "what the diagnostics found").
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 from torch import nn
@@ -31,6 +35,9 @@ class ExpertConfig:
     num_layers: int = 3
     cond_width: int = 128
     layer_aligned: bool = True
+    aq_summary: bool = False       # add a linear read-out of the last layer's AQ stream to every action token
+    num_aq: int = 0                # AQ-stream length (needed with aq_summary and aux_regression)
+    aux_regression: bool = False   # the model trains an auxiliary L1 head on the AQ stream (model.py)
     dropout: float = 0.0
 
     def to_dict(self) -> dict:
@@ -53,6 +60,11 @@ class ActionExpert(nn.Module):
         self.blocks = nn.ModuleList([BridgeBlock(w, config.num_heads, config.cond_width, dropout=config.dropout)
                                      for _ in range(config.num_layers)])
         self.head = nn.Sequential(nn.LayerNorm(w), nn.Linear(w, config.num_bins))
+        if config.aq_summary and config.num_aq < 1:
+            raise ValueError("aq_summary needs num_aq, the length of the backbone's AQ stream")
+        self.aq_summary = (nn.Sequential(nn.LayerNorm(config.num_aq * config.cond_width),
+                                         nn.Linear(config.num_aq * config.cond_width, w))
+                           if config.aq_summary else None)
 
     def condition(self, backbone: BackboneOutput) -> list[ConditionKV]:
         """Per block, the AQ and task keys/values: block l from VLM layer l (or all from the last).
@@ -69,6 +81,11 @@ class ActionExpert(nn.Module):
             states = norm(backbone.hidden_states[l if cfg.layer_aligned else -1])
             conditions.append(block.attn.condition_kv(states[:, backbone.aq_index], states[:, backbone.task_index],
                                                       task_padding))
+        if self.aq_summary is not None:
+            aq = backbone.hidden_states[-1][:, backbone.aq_index]
+            if aq.shape[1] != cfg.num_aq:
+                raise ValueError(f"the backbone's AQ stream has {aq.shape[1]} tokens, the expert expects {cfg.num_aq}")
+            conditions[0] = replace(conditions[0], aq_summary=self.aq_summary(aq.flatten(1)))
         return conditions
 
     def forward(self, tokens: torch.Tensor, condition: list[ConditionKV], return_attention: bool = False):
@@ -88,6 +105,8 @@ class ActionExpert(nn.Module):
         b = tokens.shape[0]
         x = (self.token_embedding(tokens) + self.time_embedding.weight[None, :, None, :]
              + self.dim_embedding.weight[None, None, :, :]).view(b, cfg.T * cfg.D, -1)
+        if condition[0].aq_summary is not None:
+            x = x + condition[0].aq_summary[:, None, :]
         attention = []
         for block, cond in zip(self.blocks, condition):
             x = block(x, cond, return_attention=return_attention)

@@ -5,6 +5,11 @@ the three things the rest of the course needs: logits for a token grid, ReMask d
 with the backbone run once and its task/AQ keys and values reused across iterations (the paper's
 "the VLM encodes multimodal context and conditions the Discrete Diffusion Action Expert"; the
 condition does not change between iterations), and the training loss.
+
+With ``ExpertConfig.aux_regression`` the model also owns ``aux_head``, an L1 regression of the
+normalised chunk from the last layer's AQ stream, trained beside the TS-Mask loss and unused at
+inference: not in the paper, whose backbone starts pretrained; a backbone trained from scratch gets
+only the sparse cross-entropy signal otherwise.
 """
 
 from __future__ import annotations
@@ -31,6 +36,14 @@ class TSMaskModel(nn.Module):
             raise ValueError(f"backbone width {backbone.width} != expert cond_width {expert.config.cond_width}")
         self.backbone = backbone
         self.expert = expert
+        cfg = expert.config
+        # course-scale addition, used in training only: L1 regression of the chunk from the last layer's AQ
+        # stream, so the from-scratch backbone gets a dense signal to learn where things are
+        self.aux_head = (nn.Sequential(nn.LayerNorm(cfg.num_aq * backbone.width),
+                                       nn.Linear(cfg.num_aq * backbone.width, cfg.T * cfg.D))
+                         if cfg.aux_regression else None)
+        if cfg.aux_regression and cfg.num_aq < 1:
+            raise ValueError("aux_regression needs the expert's num_aq, the length of the backbone's AQ stream")
 
     @property
     def mask_id(self) -> int:
@@ -66,28 +79,42 @@ class TSMaskModel(nn.Module):
     def loss(self, batch: dict[str, torch.Tensor], targets: torch.Tensor, mask_scheme: str = "2d",
              lam: float = 0.5, num_iters: int = 8, valid: torch.Tensor | None = None,
              generator: torch.Generator | None = None, label_smoothing: float = 0.0,
-             bin_sigma: float = 0.0) -> dict[str, torch.Tensor]:
+             bin_sigma: float = 0.0, actions: torch.Tensor | None = None,
+             aux_weight: float = 1.0) -> dict[str, torch.Tensor]:
         """Training loss for target token grids (B, T, D): sample r per sample, mask with
         ``mask_scheme`` ("2d", "1d" or "1d_matched"), L = (L_mask + lam L_unroll) / (1 + lam).
 
-        The backbone runs once; both passes of the step-unroll loss reuse its states.
+        The backbone runs once; both passes of the step-unroll loss reuse its states. With an
+        ``aux_head``, ``actions`` (B, T, D) normalised adds ``aux_weight`` times its L1 error
+        (``losses["aux_loss"]``).
         """
         cfg = self.expert.config
         b = targets.shape[0]
         mask = make_mask(mask_scheme, b, cfg.T, cfg.D, sample_mask_ratio(b, generator), generator).to(targets.device)
-        condition = self.expert.condition(self.backbone(batch))
+        states = self.backbone(batch)
+        condition = self.expert.condition(states)
         losses = ts_mask_loss(lambda tokens: self.expert(tokens, condition), targets, mask, self.mask_id, lam,
                               num_iters, valid, generator, label_smoothing, bin_sigma)
+        if self.aux_head is not None:
+            if actions is None:
+                raise ValueError("a model with an aux_head needs the normalised actions for its loss")
+            aq = states.hidden_states[-1][:, states.aq_index].flatten(1)
+            error = (self.aux_head(aq).view_as(actions) - actions).abs()
+            weight = (torch.ones_like(error) if valid is None else valid[..., None].expand_as(error).float())
+            losses["aux_loss"] = (error * weight).sum() / weight.sum().clamp(min=1)
+            losses["loss"] = losses["loss"] + aux_weight * losses["aux_loss"]
         losses["mask"] = mask
         return losses
 
     def parameter_counts(self, detail: bool = False) -> dict[str, int]:
-        """Trainable parameters: backbone, expert and total; with ``detail`` also per named part
+        """Trainable parameters: backbone, expert (and aux_head) and total; with ``detail`` also per named part
         ("backbone.image_encoder", "expert.blocks", ...)."""
         def count(params) -> int:
             return sum(p.numel() for p in params if p.requires_grad)
         counts = {"backbone": count(self.backbone.parameters()), "expert": count(self.expert.parameters()),
                   "total": count(self.parameters())}
+        if self.aux_head is not None:
+            counts["aux_head"] = count(self.aux_head.parameters())
         if detail:
             for part, module in (("backbone", self.backbone), ("expert", self.expert)):
                 for name, child in module.named_children():

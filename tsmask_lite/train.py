@@ -70,6 +70,8 @@ class TrainConfig:
     keypoints: bool = False           # spatial-softmax keypoints in the image encoder (see vlm.py)
     pooling: str = "cells"            # image tokens keep their cell's feature map ("cells") or average it
     aq_readout: bool = False          # Action Queries start from a read-out of all vision tokens (see vlm.py)
+    aq_summary: bool = False          # every action token gets a read-out of the AQ stream (see expert.py)
+    aux_weight: float = 0.0           # > 0: auxiliary L1 regression of the chunk from the AQ stream (see model.py)
     T: int = 8
     num_iters: int = 8                # ReMask iterations at validation and in the saved policy
     execute: int = 4                  # actions executed per predicted chunk
@@ -144,7 +146,8 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
                     keypoints=config.keypoints, pooling=config.pooling, aq_readout=config.aq_readout,
                     proprio_mean=tuple(proprio_mean), proprio_std=tuple(proprio_std))
     expert = ExpertConfig(T=config.T, D=dataset.actions.shape[1], width=config.width, num_heads=config.num_heads,
-                          num_layers=config.num_layers, cond_width=config.width, layer_aligned=config.layer_aligned)
+                          num_layers=config.num_layers, cond_width=config.width, layer_aligned=config.layer_aligned,
+                          aq_summary=config.aq_summary, aux_regression=config.aux_weight > 0, num_aq=config.num_action_queries + (1 if proprio_dim else 0))
     return TSMaskPolicy(build_model(vlm, expert), dataset.normalizer, dataset.words, num_iters=config.num_iters,
                         execute=config.execute)
 
@@ -241,6 +244,7 @@ class _LossModule(torch.nn.Module):
         c = self.config
         return self.model.loss(batch, batch["tokens"], mask_scheme=c.mask_scheme, lam=c.lam, num_iters=c.num_iters,
                                valid=batch["valid"], generator=generator, label_smoothing=c.label_smoothing,
+                               actions=batch["actions"], aux_weight=c.aux_weight,
                                bin_sigma=c.bin_sigma)
 
 
@@ -296,7 +300,8 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
         write_json_atomic(out / "config.json", asdict(config))
     end = config.steps if stop_after is None else min(config.steps, stop_after)
     bar = tqdm(total=config.steps, initial=step, desc="train", disable=not progress or rank != 0)
-    window: dict[str, list[float]] = {"loss": [], "mask_loss": [], "unroll_loss": []}
+    window: dict[str, list[float]] = {"loss": [], "mask_loss": [], "unroll_loss": [],
+                                      **({"aux_loss": []} if config.aux_weight > 0 else {})}
     tick = time.perf_counter()
     model.train()
     while step < end:
