@@ -17,8 +17,9 @@ features per image with an MLP projector into a Qwen2.5-0.5B. Here, at small sca
 * ``aq_readout=True`` (off by default, a course-scale addition): the Action Queries start from a
   linear read-out of all vision tokens, so the AQ stream knows *which* token saw what. Measured on
   one task (``object/red_cube_in_bin``, 900 steps, L1 regression of the next action from the AQ
-  states): the x error stays at 0.33 (the median predictor's 0.36) when the queries must learn to
-  find the cube by attention, and falls to 0.10 with the read-out.
+  states, ``python -m tsmask_lite.probe``): the training x error stays at 0.32 (the median
+  predictor's 0.36) when the queries must learn to find the cube by attention, and falls to 0.18
+  with the read-out.
 
 Any backbone that returns a ``BackboneOutput`` (per-layer states plus which positions are task
 tokens and which are AQ tokens) can condition the action expert, so a pretrained model can be
@@ -151,8 +152,8 @@ class TwinImageEncoder(nn.Module):
     Both branches end in an (H/8) x (W/8) feature map, cut into ``image_grid`` x ``image_grid``
     cells, one token each. With ``pooling="cells"`` a token reads its whole cell (channels times
     positions), so where a cube lies inside the cell survives; ``"average"`` mean-pools the cell,
-    which keeps only which quarter of the image it is in (the first shipped policy did that and
-    could not localise the cubes).
+    which keeps only which quarter of the image it is in (the shipped checkpoint's setting). With an
+    MLP read-out on one task, cells reached a training x error of 0.09 against 0.15 (README).
     """
 
     def __init__(self, config: VLMConfig) -> None:
