@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from tsmask_lite.losses import masked_l1
 from tsmask_lite.vlm import BackboneOutput
 
 
@@ -107,8 +108,4 @@ class RegressionHead(nn.Module):
 
     def loss(self, backbone: BackboneOutput, actions: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """Mean L1 error over valid steps."""
-        error = (self(backbone) - actions).abs()
-        if valid is None:
-            return error.mean()
-        weight = valid[..., None].expand_as(error).float()
-        return (error * weight).sum() / weight.sum().clamp(min=1)
+        return masked_l1(self(backbone), actions, valid)

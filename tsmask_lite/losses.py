@@ -113,3 +113,12 @@ def ts_mask_loss(predict: Callable[[torch.Tensor], torch.Tensor], targets: torch
     tokens2, mask2 = unroll_inputs(logits, targets, mask, mask_id, num_iters, generator)
     unroll_loss = masked_token_loss(predict(tokens2), targets, mask2, valid, label_smoothing, bin_sigma)
     return {"loss": combine_losses(mask_loss, unroll_loss, lam), "mask_loss": mask_loss, "unroll_loss": unroll_loss}
+
+
+def masked_l1(prediction: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean absolute error between (B, T, D) chunks over the valid (unpadded) steps ``valid`` (B, T)."""
+    error = (prediction - target).abs()
+    if valid is None:
+        return error.mean()
+    weight = valid[..., None].expand_as(error).float()
+    return (error * weight).sum() / weight.sum().clamp(min=1)

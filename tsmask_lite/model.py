@@ -19,7 +19,7 @@ from torch import nn
 
 from tsmask_lite.decoding import remask_decode
 from tsmask_lite.expert import ActionExpert
-from tsmask_lite.losses import ts_mask_loss
+from tsmask_lite.losses import masked_l1, ts_mask_loss
 from tsmask_lite.masking import make_mask, sample_mask_ratio
 from tsmask_lite.vlm import Backbone
 
@@ -99,9 +99,7 @@ class TSMaskModel(nn.Module):
             if actions is None:
                 raise ValueError("a model with an aux_head needs the normalised actions for its loss")
             aq = states.hidden_states[-1][:, states.aq_index].flatten(1)
-            error = (self.aux_head(aq).view_as(actions) - actions).abs()
-            weight = (torch.ones_like(error) if valid is None else valid[..., None].expand_as(error).float())
-            losses["aux_loss"] = (error * weight).sum() / weight.sum().clamp(min=1)
+            losses["aux_loss"] = masked_l1(self.aux_head(aq).view_as(actions), actions, valid)
             losses["loss"] = losses["loss"] + aux_weight * losses["aux_loss"]
         losses["mask"] = mask
         return losses
