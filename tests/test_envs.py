@@ -86,3 +86,17 @@ def test_env_bench_writes_its_numbers(tmp_path):
     result = json.loads((tmp_path / "bench.json").read_text())
     assert result["env_steps_per_s"] > 0 and result["renders_per_s_one_camera"] > 0
     assert result["physics_only_control_steps_per_s"] > result["env_steps_per_s"], "rendering costs time"
+
+
+def test_recording_keeps_a_post_success_tail_of_release_and_rise():
+    from tsmask_lite.collect import record_episode
+
+    env = make("object/red_cube_in_bin", seed=0)
+    short, long = record_episode(env, 3, 0.3, post_success_steps=0), record_episode(env, 3, 0.3, post_success_steps=5)
+    assert short["success"] and long["success"]
+    assert len(long["actions"]) == len(short["actions"]) + 5
+    np.testing.assert_array_equal(long["actions"][:len(short["actions"])], short["actions"])
+    assert (long["actions"][-5:, 3] < 0).all()                # suction stays off after the release
+    assert env.task.terminate_on_success                      # evaluation episodes still end on success
+    with pytest.raises(ValueError, match="post_success_steps"):
+        record_episode(env, 3, 0.3, post_success_steps=-1)

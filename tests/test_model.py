@@ -267,3 +267,26 @@ def test_auxiliary_regression_adds_an_l1_term_that_trains_the_backbone():
     assert model.backbone.image_encoder.conv_stack[0].weight.grad.abs().sum() > 0
     counts = model.parameter_counts()
     assert counts["total"] == counts["backbone"] + counts["expert"] + counts["aux_head"]
+
+
+def test_conv_norm_keeps_features_from_collapsing_and_old_configs_load_without_it():
+    from tsmask_lite.vlm import TwinImageEncoder, VLMConfig
+
+    normed = TwinImageEncoder(VLMConfig(vocab_size=4, image_size=32, channels=8, width=16))
+    plain = TwinImageEncoder(VLMConfig(vocab_size=4, image_size=32, channels=8, width=16, conv_norm=False))
+    assert sum(isinstance(m, torch.nn.GroupNorm) for m in normed.modules()) == 5
+    assert not any(isinstance(m, torch.nn.GroupNorm) for m in plain.modules())
+    # a strongly negative bias puts every pre-activation in GELU's flat region: without the norm the
+    # features stop depending on the image; GroupNorm re-centres each sample's map, so they do not
+    for encoder in (normed, plain):
+        with torch.no_grad():
+            for conv in [*encoder.conv_stack, *encoder.patchify]:
+                conv.bias.fill_(-20.0)
+    images = torch.rand(4, 3, 32, 32)
+    cond = torch.zeros(4, 16)
+    a, b = [torch.nn.functional.gelu(encoder.norms[0](encoder.conv_stack[0](images))) for encoder in (normed, plain)]
+    assert a.std(0).mean() > 0.1 and b.std(0).mean() < 1e-6
+    assert normed(images, cond).std(0).mean() > 100 * plain(images, cond).std(0).mean()
+    old = VLMConfig(vocab_size=4).to_dict()
+    del old["conv_norm"]
+    assert VLMConfig.from_dict(old).conv_norm is False and VLMConfig(vocab_size=4).conv_norm is True

@@ -6,7 +6,9 @@ written atomically, skipping episodes already on disk (so an interrupted run res
 ``manifest.json``: schema version, the normalisation statistics of all actions, the command and
 seed, and the episode list. Demonstrations are DART-style: the executed action is the expert's
 plus Gaussian noise (``--noise``), the recorded label is the expert's clean action, so the data
-show recoveries from small errors with correct labels.
+show recoveries from small errors with correct labels. Evaluation episodes end on success, at the
+first step with the suction off; recording goes on for ``--post-success-steps`` more steps (the
+expert's release and rise), so a policy sees more than one "release" label per stage.
 
 ``--expert-check --episodes-per-task N --seed S --json PATH`` runs every task's expert on N layouts
 (seeds S, S+1, ...) without saving anything and writes
@@ -53,26 +55,38 @@ def episode_path(out: Path, task: str, episode: int) -> Path:
     return out / "episodes" / f"{task.replace('/', '__')}__{episode:04d}.npz"
 
 
-def record_episode(env, seed: int, noise: float) -> dict:
-    """One DART-style expert episode: execute expert action + noise, record the clean action."""
+POST_SUCCESS_STEPS = 6
+
+
+def record_episode(env, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
+    """One DART-style expert episode: execute expert action + noise, record the clean action; keep
+    recording ``post_success_steps`` steps after the task first succeeds (or until the time limit)."""
     import numpy as np
 
     from tsmask_lite.envs.experts import ScriptedExpert
 
+    if post_success_steps < 0:
+        raise ValueError(f"post_success_steps must be >= 0, got {post_success_steps}")
     env.random_state.seed(seed)
-    timestep = env.reset()
-    rng = np.random.default_rng(seed)
-    expert = ScriptedExpert(env.task, rng)
-    frames = {"front": [], "wrist": [], "proprio": [], "actions": [], "qpos": []}
-    while not timestep.last():
-        action = expert.act(env.physics)
-        frames["qpos"].append(env.physics.data.qpos.copy())
-        for key in ("front", "wrist", "proprio"):
-            frames[key].append(timestep.observation[key])
-        frames["actions"].append(action.astype(np.float32))
-        executed = action.copy()
-        executed[:3] = np.clip(executed[:3] + rng.normal(0, noise, 3), -1, 1)
-        timestep = env.step(executed)
+    env.task.terminate_on_success = False
+    try:
+        timestep = env.reset()
+        rng = np.random.default_rng(seed)
+        expert = ScriptedExpert(env.task, rng)
+        frames = {"front": [], "wrist": [], "proprio": [], "actions": [], "qpos": []}
+        after_success = 0
+        while not timestep.last() and after_success <= post_success_steps:
+            action = expert.act(env.physics)
+            frames["qpos"].append(env.physics.data.qpos.copy())
+            for key in ("front", "wrist", "proprio"):
+                frames[key].append(timestep.observation[key])
+            frames["actions"].append(action.astype(np.float32))
+            executed = action.copy()
+            executed[:3] = np.clip(executed[:3] + rng.normal(0, noise, 3), -1, 1)
+            timestep = env.step(executed)
+            after_success += after_success > 0 or env.task.success(env.physics)
+    finally:
+        env.task.terminate_on_success = True
     return {"front": np.stack(frames["front"]), "wrist": np.stack(frames["wrist"]),
             "proprio": np.stack(frames["proprio"]).astype(np.float32), "actions": np.stack(frames["actions"]),
             "qpos": np.stack(frames["qpos"]),
@@ -82,25 +96,25 @@ def record_episode(env, seed: int, noise: float) -> dict:
 
 
 def _collect_job(job: tuple) -> str:
-    task, episode, seed, noise, image_size, out = job
+    task, episode, seed, noise, image_size, out, post_success_steps = job
     from tsmask_lite.envs import make
 
     path = episode_path(Path(out), task, episode)
     if not path.exists():
         env = make(task, seed=seed, image_size=image_size)
-        save_npz_atomic(path, record_episode(env, seed, noise))
+        save_npz_atomic(path, record_episode(env, seed, noise, post_success_steps))
     return str(path)
 
 
 def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int = 64,
-            workers: int = 1) -> dict:
+            workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
     """Record ``episodes`` demonstrations per task into ``out`` (resuming), then write the manifest."""
     import numpy as np
 
     from tsmask_lite.data import SCHEMA_VERSION, load_episode
     from tsmask_lite.tokenizer import ActionNormalizer
 
-    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out))
+    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps)
             for i, t in enumerate(tasks) for k in range(episodes)]
     todo = [j for j in jobs if not episode_path(out, j[0], j[1]).exists()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes")
@@ -123,6 +137,7 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
         episodes_meta.append({"file": str(path.relative_to(out)), "task": str(ep["task"]), "steps": len(ep["actions"]),
                               "success": bool(ep["success"]), "seed": int(ep["seed"])})
     manifest = {"schema_version": SCHEMA_VERSION, "image_size": image_size, "noise": noise, "seed": seed,
+                "post_success_steps": post_success_steps,
                 "episodes_per_task": episodes, "tasks": tasks,
                 "normalizer": ActionNormalizer.fit(np.concatenate(actions), method="quantile").to_dict(),
                 "instructions": sorted(instructions),
@@ -141,6 +156,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
     parser.add_argument("--noise", type=float, default=0.3, help="std of the executed-action noise (DART)")
+    parser.add_argument("--post-success-steps", type=int, default=POST_SUCCESS_STEPS,
+                        help="steps recorded after the task first succeeds (the release and rise)")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
@@ -163,7 +180,8 @@ def main(argv: list[str] | None = None) -> None:
             write_json_atomic(args.json, results)
         return
     start = time.perf_counter()
-    manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size, args.workers)
+    manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size, args.workers,
+                       args.post_success_steps)
     ok = sum(e["success"] for e in manifest["episodes"])
     print(f"{len(manifest['episodes'])} episodes ({ok} successful) in {args.out} after {time.perf_counter() - start:.0f} s")
 

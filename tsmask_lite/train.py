@@ -70,6 +70,7 @@ class TrainConfig:
     keypoints: bool = False           # spatial-softmax keypoints in the image encoder (see vlm.py)
     pooling: str = "cells"            # image tokens keep their cell's feature map ("cells") or average it
     aq_readout: bool = False          # Action Queries start from a read-out of all vision tokens (see vlm.py)
+    conv_norm: bool = True            # GroupNorm after every convolution of the image encoder (see vlm.py)
     aq_summary: bool = False          # every action token gets a read-out of the AQ stream (see expert.py)
     aux_weight: float = 0.0           # > 0: auxiliary L1 regression of the chunk from the AQ stream (see model.py)
     T: int = 8
@@ -144,6 +145,7 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
                     num_layers=config.num_layers, num_heads=config.num_heads,
                     num_action_queries=config.num_action_queries, film=config.film,
                     keypoints=config.keypoints, pooling=config.pooling, aq_readout=config.aq_readout,
+                    conv_norm=config.conv_norm,
                     proprio_mean=tuple(proprio_mean), proprio_std=tuple(proprio_std))
     expert = ExpertConfig(T=config.T, D=dataset.actions.shape[1], width=config.width, num_heads=config.num_heads,
                           num_layers=config.num_layers, cond_width=config.width, layer_aligned=config.layer_aligned,

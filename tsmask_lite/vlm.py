@@ -85,6 +85,7 @@ class VLMConfig:
     keypoints: bool = False        # add spatial-softmax keypoints (expected x, y per channel) to every patch
     pooling: str = "cells"         # "cells": each token keeps its cell's feature map; "average": mean-pool it
     aq_readout: bool = False       # Action Queries start from a linear read-out of all vision tokens
+    conv_norm: bool = True         # GroupNorm after every convolution (keeps the image features from collapsing)
     proprio_mean: tuple[float, ...] = ()   # proprioception statistics of the training data (empty: 0 and 1)
     proprio_std: tuple[float, ...] = ()
     dropout: float = 0.0
@@ -98,9 +99,10 @@ class VLMConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "VLMConfig":
-        """Inverse of ``to_dict``. Configs saved before ``pooling`` existed used average pooling."""
+        """Inverse of ``to_dict``. Configs saved before ``pooling`` existed used average pooling, and
+        those saved before ``conv_norm`` had no normalisation in the image encoder."""
         tuples = {k: tuple(data[k]) for k in ("cameras", "proprio_mean", "proprio_std") if k in data}
-        return cls(**{"pooling": "average", **data, **tuples})
+        return cls(**{"pooling": "average", "conv_norm": False, **data, **tuples})
 
 
 class FiLM(nn.Module):
@@ -169,6 +171,9 @@ class TwinImageEncoder(nn.Module):
         self.conv_stack = nn.ModuleList([nn.Conv2d(3, c, 3, 2, 1), nn.Conv2d(c, c, 3, 2, 1), nn.Conv2d(c, c, 3, 2, 1)])
         self.patchify = nn.ModuleList([nn.Conv2d(3, c, 8, 8), nn.Conv2d(c, c, 1)])
         self.films = nn.ModuleList([FiLM(w, c) for _ in range(len(self.conv_stack) + len(self.patchify))])
+        n_conv = len(self.conv_stack) + len(self.patchify)
+        self.norms = nn.ModuleList([nn.GroupNorm(max(1, c // 4), c) if config.conv_norm else nn.Identity()
+                                    for _ in range(n_conv)])
         self.keypoints = config.keypoints
         per_cell = (side // self.grid) ** 2 if self.pooling == "cells" else 1
         self.projector = nn.Sequential(nn.Linear(2 * c * per_cell + (2 * c if self.keypoints else 0), w), nn.GELU(),
@@ -182,9 +187,9 @@ class TwinImageEncoder(nn.Module):
             return x.view(b, c, g, k, g, k).mean(dim=(3, 5)).flatten(2).transpose(1, 2)
         return x.view(b, c, g, k, g, k).permute(0, 2, 4, 1, 3, 5).reshape(b, g * g, c * k * k)
 
-    def _branch(self, layers: nn.ModuleList, films, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        for conv, film in zip(layers, films):
-            x = conv(x)
+    def _branch(self, layers: nn.ModuleList, norms, films, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        for conv, norm, film in zip(layers, norms, films):
+            x = norm(conv(x))
             x = nn.functional.gelu(film(x, cond) if self.film else x)
         return x
 
@@ -201,8 +206,8 @@ class TwinImageEncoder(nn.Module):
     def forward(self, image: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """Images (B, 3, H, W) in [0, 1] and instruction vectors (B, width) to tokens (B, grid^2, width)."""
         n = len(self.conv_stack)
-        a = self._branch(self.conv_stack, self.films[:n], image, cond)
-        b = self._branch(self.patchify, self.films[n:], image, cond)
+        a = self._branch(self.conv_stack, self.norms[:n], self.films[:n], image, cond)
+        b = self._branch(self.patchify, self.norms[n:], self.films[n:], image, cond)
         features = torch.cat([self._cells(a), self._cells(b)], dim=-1)                   # (B, grid^2, features)
         if self.keypoints:
             points = self.spatial_softmax(a)[:, None].expand(-1, features.shape[1], -1)

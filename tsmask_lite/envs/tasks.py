@@ -83,6 +83,7 @@ class PickPlaceTask(composer.Task):
     def __init__(self, spec: TaskSpec, image_size: int = 64, pretty: bool = False) -> None:
         self.spec = spec
         self.instruction = spec.instruction
+        self.terminate_on_success = True
         self._arena = TableArena(pretty=pretty)
         self.robot = GantryGripper()
         self._arena.attach(self.robot)
@@ -205,8 +206,9 @@ class PickPlaceTask(composer.Task):
         return float(self.success(physics))
 
     def should_terminate_episode(self, physics) -> bool:
-        """End the episode on success (the time limit is the environment's)."""
-        return self.success(physics)
+        """End the episode on success (the time limit is the environment's), unless
+        ``terminate_on_success`` was switched off (demonstration recording keeps a short tail)."""
+        return self.terminate_on_success and self.success(physics)
 
     def get_discount(self, physics) -> float:
         """0 after success, else 1."""
