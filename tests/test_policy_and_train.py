@@ -228,3 +228,50 @@ def test_course_scale_switches_train_log_and_reload(tmp_path):
     obs = observations(2)
     np.testing.assert_array_equal(loaded.predict(obs, ["put the red cube in the bin"] * 2),
                                   policy.predict(obs, ["put the red cube in the bin"] * 2))
+
+
+@pytest.mark.parametrize("head", ["regression", "autoregressive"])
+def test_baseline_heads_train_save_reload_and_act_through_the_same_policy(tmp_path, head):
+    from tsmask_lite.baselines import BaselineModel
+
+    policy = train(tiny_config(tmp_path, head=head, steps=4, log_every=2, eval_every=4), progress=False)
+    rows = read_log(tmp_path / "log.jsonl")
+    assert [r["step"] for r in rows] == [2, 4] and "mask_loss" not in rows[0]
+    assert all(np.isfinite(r["loss"]) for r in rows)
+    loaded, meta = TSMaskPolicy.load(tmp_path / "policy.safetensors")
+    assert isinstance(loaded.model, BaselineModel) and meta["head"]["kind"] == head and "expert" not in meta
+    obs = observations(3)
+    chunk = loaded.predict(obs, ["put the red cube in the bin"] * 3)
+    assert chunk.shape == (3, 8, 4)
+    np.testing.assert_array_equal(chunk, policy.predict(obs, ["put the red cube in the bin"] * 3))
+    with pytest.raises(ValueError, match="history"):
+        loaded.predict_tokens(loaded.observation_batch(obs, ["put the red cube in the bin"] * 3), return_history=True)
+
+
+def test_regression_baseline_loss_falls_when_fitting_one_batch(tmp_path):
+    from tsmask_lite.data import DemonstrationDataset
+    from tsmask_lite.train import make_policy
+
+    dataset = DemonstrationDataset(SAMPLE)
+    model = make_policy(tiny_config(tmp_path, head="regression"), dataset).model.train()
+    batch = dataset.batch(np.arange(0, 400, 25))
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        loss = model.loss(batch, batch["tokens"], batch["actions"], batch["valid"])["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.6 * losses[0]
+
+
+def test_baseline_head_config_errors():
+    from tsmask_lite.baselines import HeadConfig
+
+    with pytest.raises(ValueError, match="unknown baseline head 'lstm'"):
+        HeadConfig("lstm", 8, 4, 32)
+    with pytest.raises(ValueError, match="head must be"):
+        TrainConfig(head="lstm").validate()
+    with pytest.raises(ValueError, match="aux_weight"):
+        TrainConfig(head="regression", aux_weight=1.0).validate()

@@ -8,15 +8,27 @@
 
 Both take a ``BackboneOutput`` (the VLM runs once per chunk) and return normalised actions in
 [-1, 1] (``AutoregressiveHead`` via the tokenizer's bin centres).
+
+``BaselineModel`` puts one of them behind the lite VLM with the interface the policy, the trainer
+and the evaluation use for ``TSMaskModel`` (``loss``, ``decode`` to a T x D token grid, ``T``,
+``D``, ``num_bins``), so ``python -m tsmask_lite.train --head regression`` trains a baseline on the
+same data with the same recipe and ``python -m tsmask_lite.evaluate`` scores it with the same
+command. The regression head's continuous chunk is put on the same uniform grid (256 bins over
+[-1, 1]: at most 1/256 of the range lost) so every head decodes to the same kind of output.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import torch
 from torch import nn
 
-from tsmask_lite.losses import masked_l1
-from tsmask_lite.vlm import BackboneOutput
+from tsmask_lite.losses import masked_l1, masked_token_loss
+from tsmask_lite.tokenizer import UniformActionTokenizer
+from tsmask_lite.vlm import Backbone, BackboneOutput
+
+HEADS = ("autoregressive", "regression")
 
 
 class _DecoderLayer(nn.Module):
@@ -76,7 +88,8 @@ class AutoregressiveHead(nn.Module):
         return self.head(x).view(b, self.T, self.D, self.num_bins)
 
     @torch.no_grad()
-    def decode(self, backbone: BackboneOutput, greedy: bool = True) -> torch.Tensor:
+    def decode(self, backbone: BackboneOutput, greedy: bool = True,
+               generator: torch.Generator | None = None) -> torch.Tensor:
         """Token grids (B, T, D), one token per pass with a key-value cache (T * D passes)."""
         memory = backbone.hidden_states[-1]
         b = memory.shape[0]
@@ -88,7 +101,7 @@ class AutoregressiveHead(nn.Module):
             for layer, cache in zip(self.layers, caches):
                 x = layer(x, memory, backbone.padding, cache)
             logits = self.head(x[:, -1])
-            token = (logits.argmax(-1) if greedy else torch.multinomial(logits.softmax(-1), 1).squeeze(-1))[:, None]
+            token = (logits.argmax(-1) if greedy else torch.multinomial(logits.softmax(-1), 1, generator=generator).squeeze(-1))[:, None]
             out.append(token)
         return torch.cat(out, 1).view(b, self.T, self.D)
 
@@ -109,3 +122,86 @@ class RegressionHead(nn.Module):
     def loss(self, backbone: BackboneOutput, actions: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """Mean L1 error over valid steps."""
         return masked_l1(self(backbone), actions, valid)
+
+
+@dataclass
+class HeadConfig:
+    """Which baseline head, and its sizes (stored in the checkpoint's JSON header)."""
+
+    kind: str                      # "autoregressive" or "regression"
+    T: int
+    D: int
+    width: int
+    num_layers: int = 3            # decoder layers of the autoregressive head
+    num_heads: int = 4
+    num_bins: int = 256
+
+    def __post_init__(self) -> None:
+        if self.kind not in HEADS:
+            raise ValueError(f"unknown baseline head {self.kind!r}; valid heads: {', '.join(HEADS)}")
+
+    def to_dict(self) -> dict:
+        """Plain dict."""
+        return asdict(self)
+
+
+class BaselineModel(nn.Module):
+    """The lite VLM with a baseline head where the TS-Mask action expert would be."""
+
+    def __init__(self, backbone: Backbone, config: HeadConfig) -> None:
+        super().__init__()
+        self.backbone, self.config = backbone, config
+        if config.kind == "autoregressive":
+            self.head = AutoregressiveHead(config.T, config.D, backbone.width, config.num_layers, config.num_heads,
+                                           config.num_bins)
+        else:
+            self.head = RegressionHead(config.T, config.D, backbone.width)
+        self.tokenizer = UniformActionTokenizer(config.num_bins)
+
+    @property
+    def T(self) -> int:
+        """Chunk length."""
+        return self.config.T
+
+    @property
+    def D(self) -> int:
+        """Action dimensions."""
+        return self.config.D
+
+    @property
+    def num_bins(self) -> int:
+        """Bins per action dimension."""
+        return self.config.num_bins
+
+    @torch.no_grad()
+    def decode(self, batch: dict[str, torch.Tensor], greedy: bool = True,
+               generator: torch.Generator | None = None, return_history: bool = False,
+               **remask_settings) -> torch.Tensor:
+        """A token grid (B, T, D) per sample; the backbone runs once. ReMask's settings (``num_iters``,
+        ``cached``, ``temperature``) do not apply to these heads and are ignored."""
+        if return_history:
+            raise ValueError(f"the {self.config.kind} head has no ReMask iterations to return a history of")
+        states = self.backbone(batch)
+        if self.config.kind == "autoregressive":
+            return self.head.decode(states, greedy=greedy, generator=generator)
+        return self.tokenizer.encode(self.head(states))
+
+    def loss(self, batch: dict[str, torch.Tensor], targets: torch.Tensor, actions: torch.Tensor,
+             valid: torch.Tensor | None = None, label_smoothing: float = 0.0,
+             bin_sigma: float = 0.0) -> dict[str, torch.Tensor]:
+        """Teacher-forced cross-entropy over every valid token (autoregressive; the same soft targets
+        as TS-Mask with ``bin_sigma``) or the L1 error of the normalised chunk ``actions`` (regression)."""
+        states = self.backbone(batch)
+        if self.config.kind == "autoregressive":
+            every = torch.ones_like(targets, dtype=torch.bool)
+            loss = masked_token_loss(self.head.logits(states, targets), targets, every, valid, label_smoothing,
+                                     bin_sigma)
+        else:
+            loss = self.head.loss(states, actions, valid)
+        return {"loss": loss}
+
+    def parameter_counts(self, detail: bool = False) -> dict[str, int]:
+        """Trainable parameters: backbone, head and total (``detail`` is accepted for the common interface)."""
+        def count(module: nn.Module) -> int:
+            return sum(p.numel() for p in module.parameters() if p.requires_grad)
+        return {"backbone": count(self.backbone), "head": count(self.head), "total": count(self)}

@@ -46,6 +46,21 @@ class TSMaskModel(nn.Module):
             raise ValueError("aux_regression needs the expert's num_aq, the length of the backbone's AQ stream")
 
     @property
+    def T(self) -> int:
+        """Chunk length."""
+        return self.expert.config.T
+
+    @property
+    def D(self) -> int:
+        """Action dimensions."""
+        return self.expert.config.D
+
+    @property
+    def num_bins(self) -> int:
+        """Bins per action dimension."""
+        return self.expert.config.num_bins
+
+    @property
     def mask_id(self) -> int:
         """The [MASK] id, V."""
         return self.expert.mask_id

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from tsmask_lite.baselines import BaselineModel, HeadConfig
 from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.expert import ActionExpert, ExpertConfig
 from tsmask_lite.instruction import WordTokenizer
@@ -41,12 +42,13 @@ class TSMaskPolicy:
     """A trained ``TSMaskModel`` with its normaliser, vocabulary and decoding settings.
 
     ``predict(observations, instructions)`` returns real actions (B, T, D) as a float32 array; the
-    VLM runs once per call (once per chunk).
+    VLM runs once per call (once per chunk). A ``BaselineModel`` (autoregressive or regression head,
+    issue 6's baselines) fits the same slot and is saved, loaded and evaluated the same way.
     """
 
-    def __init__(self, model: TSMaskModel, normalizer: ActionNormalizer, words: WordTokenizer,
+    def __init__(self, model: TSMaskModel | BaselineModel, normalizer: ActionNormalizer, words: WordTokenizer,
                  num_iters: int = 8, execute: int = 4, greedy: bool = True, temperature: float = 1.0) -> None:
-        T, D = model.expert.config.T, model.expert.config.D
+        T, D = model.T, model.D
         if normalizer.dim != D:
             raise ValueError(f"normaliser has {normalizer.dim} dimensions, the model predicts D = {D}")
         if not 1 <= execute <= T:
@@ -55,13 +57,13 @@ class TSMaskPolicy:
             raise ValueError(f"num_iters must be at least 1, got {num_iters}")
         self.model = model.eval()
         self.normalizer, self.words = normalizer, words
-        self.tokenizer = UniformActionTokenizer(model.expert.config.num_bins)
+        self.tokenizer = UniformActionTokenizer(model.num_bins)
         self.num_iters, self.execute, self.greedy, self.temperature = num_iters, execute, greedy, temperature
 
     @property
     def T(self) -> int:
         """Chunk length."""
-        return self.model.expert.config.T
+        return self.model.T
 
     def observation_batch(self, observations: Sequence[Mapping[str, np.ndarray]],
                           instructions: Sequence[str]) -> dict[str, torch.Tensor]:
@@ -104,8 +106,10 @@ class TSMaskPolicy:
     def save(self, path: str | Path, training: Mapping[str, Any] | None = None) -> Path:
         """Write weights (safetensors) and a JSON header: configs, normaliser, vocabulary, decoding,
         code version and ``training`` information (config, steps, wall time)."""
-        metadata = {"kind": "tsmask_policy", "vlm": self.model.backbone.config.to_dict(),
-                    "expert": self.model.expert.config.to_dict(), "normalizer": self.normalizer.to_dict(),
+        head = ({"head": self.model.config.to_dict()} if isinstance(self.model, BaselineModel)
+                else {"expert": self.model.expert.config.to_dict()})
+        metadata = {"kind": "tsmask_policy", "vlm": self.model.backbone.config.to_dict(), **head,
+                    "normalizer": self.normalizer.to_dict(),
                     "words": self.words.to_dict(),
                     "decoding": {"num_iters": self.num_iters, "execute": self.execute, "greedy": self.greedy,
                                  "temperature": self.temperature},
@@ -121,7 +125,8 @@ class TSMaskPolicy:
             raise ValueError(f"checkpoint {path} is not a TS-Mask policy (kind {meta.get('kind')!r})")
         try:
             vlm = VLMConfig.from_dict(meta["vlm"])
-            model = build_model(vlm, ExpertConfig(**meta["expert"]))
+            model = (BaselineModel(LiteVLM(vlm), HeadConfig(**meta["head"])) if "head" in meta
+                     else build_model(vlm, ExpertConfig(**meta["expert"])))
             model.load_state_dict(state)
             words = WordTokenizer.from_dict(meta["words"])
             normalizer = ActionNormalizer.from_dict(meta["normalizer"])

@@ -33,12 +33,13 @@ import torch.distributed as dist
 from tqdm.auto import tqdm
 
 from tsmask_lite.atomic import atomic_path, write_json_atomic
+from tsmask_lite.baselines import HEADS, BaselineModel, HeadConfig
 from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.data import DemonstrationDataset
 from tsmask_lite.expert import ExpertConfig
 from tsmask_lite.policy import CAMERAS, TSMaskPolicy, build_model
 from tsmask_lite.runtime import code_version
-from tsmask_lite.vlm import VLMConfig
+from tsmask_lite.vlm import LiteVLM, VLMConfig
 
 
 @dataclass
@@ -73,6 +74,7 @@ class TrainConfig:
     conv_norm: bool = True            # GroupNorm after every convolution of the image encoder (see vlm.py)
     aq_summary: bool = False          # every action token gets a read-out of the AQ stream (see expert.py)
     aux_weight: float = 0.0           # > 0: auxiliary L1 regression of the chunk from the AQ stream (see model.py)
+    head: str = "tsmask"              # "tsmask", or a baseline head: "autoregressive" or "regression" (baselines.py)
     T: int = 8
     num_iters: int = 8                # ReMask iterations at validation and in the saved policy
     execute: int = 4                  # actions executed per predicted chunk
@@ -94,6 +96,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.lam < 0 or self.lr <= 0 or self.bin_sigma < 0 or not 1 <= self.execute <= self.T:
             raise ValueError("need lam >= 0, lr > 0, bin_sigma >= 0 and 1 <= execute <= T")
+        if self.head not in ("tsmask", *HEADS):
+            raise ValueError(f"head must be tsmask, {' or '.join(HEADS)}, got {self.head!r}")
+        if self.head != "tsmask" and (self.aux_weight > 0 or self.aq_summary):
+            raise ValueError(f"aux_weight and aq_summary belong to the TS-Mask expert, not the {self.head} head")
 
 
 def learning_rate(config: TrainConfig, step: int) -> float:
@@ -150,8 +156,12 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
     expert = ExpertConfig(T=config.T, D=dataset.actions.shape[1], width=config.width, num_heads=config.num_heads,
                           num_layers=config.num_layers, cond_width=config.width, layer_aligned=config.layer_aligned,
                           aq_summary=config.aq_summary, aux_regression=config.aux_weight > 0, num_aq=config.num_action_queries + (1 if proprio_dim else 0))
-    return TSMaskPolicy(build_model(vlm, expert), dataset.normalizer, dataset.words, num_iters=config.num_iters,
-                        execute=config.execute)
+    if config.head == "tsmask":
+        model = build_model(vlm, expert)
+    else:
+        model = BaselineModel(LiteVLM(vlm), HeadConfig(config.head, config.T, dataset.actions.shape[1], config.width,
+                                                       config.num_layers, config.num_heads))
+    return TSMaskPolicy(model, dataset.normalizer, dataset.words, num_iters=config.num_iters, execute=config.execute)
 
 
 @torch.no_grad()
@@ -244,6 +254,9 @@ class _LossModule(torch.nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
         c = self.config
+        if c.head != "tsmask":
+            return self.model.loss(batch, batch["tokens"], batch["actions"], batch["valid"], c.label_smoothing,
+                                   c.bin_sigma)
         return self.model.loss(batch, batch["tokens"], mask_scheme=c.mask_scheme, lam=c.lam, num_iters=c.num_iters,
                                valid=batch["valid"], generator=generator, label_smoothing=c.label_smoothing,
                                actions=batch["actions"], aux_weight=c.aux_weight,
@@ -302,8 +315,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
         write_json_atomic(out / "config.json", asdict(config))
     end = config.steps if stop_after is None else min(config.steps, stop_after)
     bar = tqdm(total=config.steps, initial=step, desc="train", disable=not progress or rank != 0)
-    window: dict[str, list[float]] = {"loss": [], "mask_loss": [], "unroll_loss": [],
-                                      **({"aux_loss": []} if config.aux_weight > 0 else {})}
+    window: dict[str, list[float]] = {}
     tick = time.perf_counter()
     model.train()
     while step < end:
@@ -321,8 +333,9 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
         optimizer.step()
         step += 1
         bar.update()
-        for key in window:
-            window[key].append(losses[key].item())
+        for key, value in losses.items():
+            if key.endswith("loss"):
+                window.setdefault(key, []).append(value.item())
         if step % config.log_every == 0 or step == end:
             now = time.perf_counter()
             row = {"step": step, "lr": lr, **{k: float(np.mean(v)) for k, v in window.items()},
