@@ -234,7 +234,8 @@ def test_course_scale_switches_train_log_and_reload(tmp_path):
 def test_baseline_heads_train_save_reload_and_act_through_the_same_policy(tmp_path, head):
     from tsmask_lite.baselines import BaselineModel
 
-    policy = train(tiny_config(tmp_path, head=head, steps=4, log_every=2, eval_every=4), progress=False)
+    config = tiny_config(tmp_path, head=head, steps=4, log_every=2, eval_every=4, aux_weight=0.0, aq_summary=False)
+    policy = train(config, progress=False)
     rows = read_log(tmp_path / "log.jsonl")
     assert [r["step"] for r in rows] == [2, 4] and "mask_loss" not in rows[0]
     assert all(np.isfinite(r["loss"]) for r in rows)
@@ -253,7 +254,8 @@ def test_regression_baseline_loss_falls_when_fitting_one_batch(tmp_path):
     from tsmask_lite.train import make_policy
 
     dataset = DemonstrationDataset(SAMPLE)
-    model = make_policy(tiny_config(tmp_path, head="regression"), dataset).model.train()
+    config = tiny_config(tmp_path, head="regression", aux_weight=0.0, aq_summary=False)
+    model = make_policy(config, dataset).model.train()
     batch = dataset.batch(np.arange(0, 400, 25))
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     losses = []
@@ -272,6 +274,6 @@ def test_baseline_head_config_errors():
     with pytest.raises(ValueError, match="unknown baseline head 'lstm'"):
         HeadConfig("lstm", 8, 4, 32)
     with pytest.raises(ValueError, match="head must be"):
-        TrainConfig(head="lstm").validate()
+        TrainConfig(head="lstm", aux_weight=0.0, aq_summary=False).validate()
     with pytest.raises(ValueError, match="aux_weight"):
         TrainConfig(head="regression", aux_weight=1.0).validate()

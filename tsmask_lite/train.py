@@ -11,6 +11,13 @@ The run folder holds ``config.json``, ``log.jsonl`` (one JSON object per logged 
 atomically every ``checkpoint_every`` steps) and, at the end, ``policy.safetensors``. Starting the
 same command again resumes from ``state.safetensors``: the batches, masks and augmentations after
 the resume are the ones an uninterrupted run would have drawn, so nothing is lost or repeated.
+
+Course-scale additions, on by default because a backbone trained from scratch needs them (README,
+"Why the early policies were blind"): GroupNorm in the image encoder (``conv_norm``), the Action
+Queries' read-out of the vision tokens (``aq_readout``), the AQ summary added to every action token
+(``aq_summary``) and the auxiliary L1 regression of the chunk (``aux_weight``). ``--head
+autoregressive`` or ``--head regression`` trains a baseline head instead of the TS-Mask expert
+(with ``--aux-weight 0 --aq-summary false``, which belong to the expert).
 """
 
 from __future__ import annotations
@@ -70,10 +77,10 @@ class TrainConfig:
     film: bool = True
     keypoints: bool = False           # spatial-softmax keypoints in the image encoder (see vlm.py)
     pooling: str = "cells"            # image tokens keep their cell's feature map ("cells") or average it
-    aq_readout: bool = False          # Action Queries start from a read-out of all vision tokens (see vlm.py)
+    aq_readout: bool = True           # Action Queries start from a read-out of all vision tokens (see vlm.py)
     conv_norm: bool = True            # GroupNorm after every convolution of the image encoder (see vlm.py)
-    aq_summary: bool = False          # every action token gets a read-out of the AQ stream (see expert.py)
-    aux_weight: float = 0.0           # > 0: auxiliary L1 regression of the chunk from the AQ stream (see model.py)
+    aq_summary: bool = True           # every action token gets a read-out of the AQ stream (see expert.py)
+    aux_weight: float = 1.0           # > 0: auxiliary L1 regression of the chunk from the AQ stream (see model.py)
     head: str = "tsmask"              # "tsmask", or a baseline head: "autoregressive" or "regression" (baselines.py)
     T: int = 8
     num_iters: int = 8                # ReMask iterations at validation and in the saved policy
