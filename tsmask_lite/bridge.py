@@ -40,11 +40,27 @@ class RotaryEmbedding(nn.Module):
         if head_dim % 2:
             raise ValueError(f"RoPE needs an even head dimension, got {head_dim}")
         self.head_dim = head_dim
+        self._rotations: dict[tuple, torch.Tensor] = {}
         self.register_buffer("inv_freq", base ** (-torch.arange(0, head_dim, 2, dtype=torch.float32) / head_dim),
                              persistent=False)
 
-    def forward(self, x: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
-        """Rotate ``x`` (..., N, head_dim) at integer ``positions`` (N,)."""
+    def rotation(self, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """The rotations of positions 0..n-1 as (n, head_dim, head_dim) matrices (cached: the
+        same for every layer call, so ReMask's iterations do not recompute sines and cosines)."""
+        key = (n, dtype, device)
+        if key not in self._rotations:
+            basis = torch.eye(self.head_dim, dtype=dtype, device=device)[:, None, :].expand(-1, n, -1)  # (hd, n, hd)
+            # row i of matrix p is basis vector i rotated to position p, so x_p @ R[p] rotates x_p
+            self._rotations[key] = self(basis, torch.arange(n, device=device)).transpose(0, 1).contiguous()
+        return self._rotations[key]
+
+    def forward(self, x: torch.Tensor, positions: torch.Tensor | None = None) -> torch.Tensor:
+        """Rotate ``x`` (..., N, head_dim) at integer ``positions`` (N,); ``None`` means 0..N-1, done
+        as one batched matrix product with the cached ``rotation`` (the same result)."""
+        if positions is None:
+            if x.shape[-1] != self.head_dim:
+                raise ValueError(f"expected x (..., N, {self.head_dim}), got {tuple(x.shape)}")
+            return torch.einsum("...nd,nde->...ne", x, self.rotation(x.shape[-2], x.dtype, x.device))
         if x.shape[-1] != self.head_dim or positions.shape != (x.shape[-2],):
             raise ValueError(f"expected x (..., {positions.shape[0] if positions.dim() else '?'}, {self.head_dim}) "
                              f"and positions (N,), got {tuple(x.shape)} and {tuple(positions.shape)}")
@@ -59,7 +75,10 @@ class ConditionKV:
     """Keys and values of the AQ and task streams for one Bridge Attention layer, RoPE applied.
 
     ``task_padding`` (batch, N_task) is True at padded task tokens (they get no attention).
-    ``aq_summary`` (batch, width), when the expert uses one, is added to every action token's input.
+    ``keys`` and ``values`` are the AQ and task branches joined, the task keys already scaled by
+    tanh(g), and ``key_padding`` their padding (None without task padding): what every ReMask
+    iteration reuses. ``aq_summary`` (batch, width), when the expert uses one, is added to every
+    action token's input.
     """
 
     k_aq: torch.Tensor
@@ -67,6 +86,9 @@ class ConditionKV:
     k_task: torch.Tensor
     v_task: torch.Tensor
     task_padding: torch.Tensor | None
+    keys: torch.Tensor
+    values: torch.Tensor
+    key_padding: torch.Tensor | None
     aq_summary: torch.Tensor | None = None
 
 
@@ -97,7 +119,7 @@ class BridgeAttention(nn.Module):
     def _kv(self, proj: nn.Linear, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         k, v = proj(x).chunk(2, dim=-1)
         k, v = self._heads(k), self._heads(v)
-        return self.rope(k, torch.arange(k.shape[-2], device=k.device)), v
+        return self.rope(k), v
 
     def condition_kv(self, aq: torch.Tensor, task: torch.Tensor,
                      task_padding: torch.Tensor | None = None) -> ConditionKV:
@@ -109,7 +131,11 @@ class BridgeAttention(nn.Module):
             raise ValueError(f"task_padding must have shape {tuple(task.shape[:2])}, got {tuple(task_padding.shape)}")
         k_aq, v_aq = self._kv(self.kv_aq, aq)
         k_task, v_task = self._kv(self.kv_task, task)
-        return ConditionKV(k_aq, v_aq, k_task, v_task, task_padding)
+        # tanh(g) Q K_task^T == Q (tanh(g) K_task)^T: scale the task keys, then one softmax over all keys
+        keys = torch.cat([k_aq, torch.tanh(self.gate) * k_task], dim=2)
+        values = torch.cat([v_aq, v_task], dim=2)
+        key_padding = None if task_padding is None else F.pad(task_padding, (k_aq.shape[2], 0), value=False)
+        return ConditionKV(k_aq, v_aq, k_task, v_task, task_padding, keys, values, key_padding)
 
     def forward(self, x: torch.Tensor, aq: torch.Tensor | None = None, task: torch.Tensor | None = None,
                 task_padding: torch.Tensor | None = None, condition: ConditionKV | None = None,
@@ -127,17 +153,13 @@ class BridgeAttention(nn.Module):
             condition = self.condition_kv(aq, task, task_padding)
         if condition.k_aq.shape[0] != x.shape[0]:
             raise ValueError(f"batch of x ({x.shape[0]}) and of the condition ({condition.k_aq.shape[0]}) differ")
-        positions = torch.arange(x.shape[1], device=x.device)
-        q = self.rope(self._heads(self.q_proj(x)), positions)
+        q = self.rope(self._heads(self.q_proj(x)))
         k_self, v_self = self._kv(self.kv_self, x)
-        # tanh(g) Q K_task^T == Q (tanh(g) K_task)^T: scale the task keys, then one softmax over all keys.
-        keys = torch.cat([k_self, condition.k_aq, torch.tanh(self.gate) * condition.k_task], dim=2)
-        values = torch.cat([v_self, condition.v_aq, condition.v_task], dim=2)
+        keys = torch.cat([k_self, condition.keys], dim=2)
+        values = torch.cat([v_self, condition.values], dim=2)
         allowed = None
-        if condition.task_padding is not None:
-            n_other = k_self.shape[2] + condition.k_aq.shape[2]
-            pad = F.pad(condition.task_padding, (n_other, 0), value=False)            # (B, keys)
-            allowed = ~pad[:, None, None, :]
+        if condition.key_padding is not None:
+            allowed = ~F.pad(condition.key_padding, (k_self.shape[2], 0), value=False)[:, None, None, :]
         if return_attention:
             logits = q @ keys.transpose(-1, -2) / math.sqrt(self.head_dim)
             if allowed is not None:

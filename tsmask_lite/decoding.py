@@ -99,7 +99,7 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         if logits.shape[-1] > mask_id:
             raise ValueError(f"predict returned {logits.shape[-1]} logits per token, but ids >= mask_id {mask_id} "
                              f"are reserved for [MASK]")
-        if not torch.isfinite(logits[mask]).all():
+        if (mask & ~torch.isfinite(logits).all(dim=-1)).any():
             raise ValueError("predict returned NaN or inf logits at masked positions")
         choice, confidence = _choose(logits, temperature, greedy, generator)
         filled = mask
