@@ -277,3 +277,30 @@ def test_baseline_head_config_errors():
         TrainConfig(head="lstm", aux_weight=0.0, aq_summary=False).validate()
     with pytest.raises(ValueError, match="aux_weight"):
         TrainConfig(head="regression", aux_weight=1.0).validate()
+
+
+def test_layout_check_reports_a_collapsed_image_encoder(tmp_path):
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from tsmask_lite.collect import collect
+    from tsmask_lite.data import DemonstrationDataset
+    from tsmask_lite.layout_check import layout_check
+    from tsmask_lite.train import make_policy
+
+    collect(tmp_path / "demos", ["object/red_cube_in_bin"], episodes=3, seed=0, noise=0.3)
+    dataset = DemonstrationDataset(tmp_path / "demos")
+    results = {}
+    for conv_norm in (True, False):
+        policy = make_policy(tiny_config(tmp_path, conv_norm=conv_norm), dataset)
+        with torch.no_grad():                  # every pre-activation deep in GELU's flat region
+            encoder = policy.model.backbone.image_encoder
+            for conv in [*encoder.conv_stack, *encoder.patchify]:
+                conv.bias.fill_(-50.0)
+        results[conv_norm] = layout_check(policy, dataset, "object/red_cube_in_bin", episodes=3)
+    assert results[True]["episodes"] == 3 and len(results[True]["conv_std"]) == 3
+    assert min(results[True]["conv_std"]) > 1e-3 and max(results[False]["conv_std"]) < 1e-6
+    assert all(0 <= p <= 1 for p in results[False]["p_x_positive"])
+    assert np.ptp(results[False]["p_x_positive"]) < 1e-5           # blind: the same answer for every layout
+    with pytest.raises(ValueError, match="no episode of task"):
+        layout_check(policy, dataset, "goal/blue_on_red")

@@ -156,6 +156,7 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.ablations": {"tsmask_lite.atomic", "tsmask_lite.envs", "tsmask_lite.evaluate", "tsmask_lite.runtime",
                               "tsmask_lite.train"},
     "tsmask_lite.baselines": {"tsmask_lite.losses", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
+    "tsmask_lite.layout_check": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.model", "tsmask_lite.policy"},
     "tsmask_lite.probe": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.train"},
     "tsmask_lite.bench": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.policy", "tsmask_lite.timing"},
     "tsmask_lite.hf_backbone": {"tsmask_lite.vlm"},

@@ -187,11 +187,21 @@ class TwinImageEncoder(nn.Module):
             return x.view(b, c, g, k, g, k).mean(dim=(3, 5)).flatten(2).transpose(1, 2)
         return x.view(b, c, g, k, g, k).permute(0, 2, 4, 1, 3, 5).reshape(b, g * g, c * k * k)
 
-    def _branch(self, layers: nn.ModuleList, norms, films, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def _branch(self, layers: nn.ModuleList, norms, films, x: torch.Tensor, cond: torch.Tensor,
+                collect: list | None = None) -> torch.Tensor:
         for conv, norm, film in zip(layers, norms, films):
             x = norm(conv(x))
             x = nn.functional.gelu(film(x, cond) if self.film else x)
+            if collect is not None:
+                collect.append(x)
         return x
+
+    def conv_activations(self, image: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
+        """The strided branch's activations after each convolution (B, C, H', W'): where a collapsed
+        encoder shows it (``python -m tsmask_lite.layout_check``)."""
+        maps: list[torch.Tensor] = []
+        self._branch(self.conv_stack, self.norms[:len(self.conv_stack)], self.films, image, cond, maps)
+        return maps
 
     @staticmethod
     def spatial_softmax(x: torch.Tensor) -> torch.Tensor:
@@ -258,6 +268,13 @@ class LiteVLM(nn.Module):
         self.register_buffer("task_index", torch.arange(n_task), persistent=False)
         self.register_buffer("aq_index", torch.arange(n_task, self.num_tokens), persistent=False)
 
+    def instruction_vector(self, ids: torch.Tensor, padding: torch.Tensor,
+                           words: torch.Tensor | None = None) -> torch.Tensor:
+        """The pooled instruction (B, width): the mean word embedding, what FiLM conditions on."""
+        words = self.word_embedding(ids) if words is None else words
+        keep = (~padding).unsqueeze(-1).float()
+        return (words * keep).sum(1) / keep.sum(1).clamp(min=1)
+
     def forward(self, batch: dict[str, torch.Tensor]) -> BackboneOutput:
         """Encode one observation batch; see the class docstring for the keys."""
         cfg = self.config
@@ -272,8 +289,7 @@ class LiteVLM(nn.Module):
             raise ValueError(f"instruction ids must lie in [0, {cfg.vocab_size})")
         b = ids.shape[0]
         words = self.word_embedding(ids)                                        # (B, W, w)
-        keep = (~word_pad).unsqueeze(-1).float()
-        sentence = (words * keep).sum(1) / keep.sum(1).clamp(min=1)              # pooled instruction
+        sentence = self.instruction_vector(ids, word_pad, words)
         parts, padding = [], []
         for k, name in enumerate(cfg.cameras):
             image = _as_float_image(batch[name], name, cfg.image_size)
