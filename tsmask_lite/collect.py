@@ -87,10 +87,12 @@ def record_episode(env, seed: int, noise: float, post_success_steps: int = POST_
             after_success += after_success > 0 or env.task.success(env.physics)
     finally:
         env.task.terminate_on_success = True
+    # success as evaluation counts it (an episode ends the first time the task is solved), so that what the
+    # tail does afterwards (the noisy rise can knock a stacked cube) does not drop the demonstration
     return {"front": np.stack(frames["front"]), "wrist": np.stack(frames["wrist"]),
             "proprio": np.stack(frames["proprio"]).astype(np.float32), "actions": np.stack(frames["actions"]),
             "qpos": np.stack(frames["qpos"]),
-            "success": np.array(env.task.success(env.physics)), "instruction": np.array(env.task.instruction),
+            "success": np.array(after_success > 0), "instruction": np.array(env.task.instruction),
             "task": np.array(env.task.spec.name),
             "seed": np.array(seed)}
 
