@@ -100,3 +100,15 @@ def test_recording_keeps_a_post_success_tail_of_release_and_rise():
     assert env.task.terminate_on_success                      # evaluation episodes still end on success
     with pytest.raises(ValueError, match="post_success_steps"):
         record_episode(env, 3, 0.3, post_success_steps=-1)
+
+
+def test_camera_observations_equal_a_fresh_render_every_step():
+    env = make("object/red_cube_in_bin", seed=0, image_size=48)
+    timestep = env.reset()
+    for _ in range(3):
+        for name, camera in (("front", "front"), ("wrist", "gantry/wrist")):
+            np.testing.assert_array_equal(timestep.observation[name], env.physics.render(48, 48, camera_id=camera))
+        timestep = env.step(np.array([0.5, -0.5, -0.3, 1.0]))
+    env.reset()                                  # a new episode binds a new camera to the same scene
+    np.testing.assert_array_equal(env.step(np.zeros(4)).observation["front"],
+                                  env.physics.render(48, 48, camera_id="front"))

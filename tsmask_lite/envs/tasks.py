@@ -18,6 +18,7 @@ from dm_control.composer.observation import observable
 from dm_env import specs
 
 from tsmask_lite.envs.arena import TableArena
+from tsmask_lite.envs.camera import CachedCamera
 from tsmask_lite.envs.props import (BIN_HALF, BIN_WALL, CUBE_HALF, PLATE_HALF_HEIGHT, PLATE_RADIUS, Bin, Cube,
                                     Plate)
 from tsmask_lite.envs.robot import HOME, WORKSPACE_HIGH, WORKSPACE_LOW, GantryGripper
@@ -98,8 +99,8 @@ class PickPlaceTask(composer.Task):
         self.named: dict[str, Cube] = {}
         front = self._arena.mjcf_model.find("camera", "front")
         self._task_observables = {
-            "front": observable.MJCFCamera(front, height=image_size, width=image_size),
-            "wrist": observable.MJCFCamera(self.robot.wrist_camera, height=image_size, width=image_size),
+            "front": CachedCamera(front, height=image_size, width=image_size),
+            "wrist": CachedCamera(self.robot.wrist_camera, height=image_size, width=image_size),
             "proprio": observable.Generic(self.proprio),
         }
         for obs in self._task_observables.values():
