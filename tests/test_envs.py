@@ -85,6 +85,7 @@ def test_env_bench_writes_its_numbers(tmp_path):
     main(["--steps", "5", "--repeats", "1", "--json", str(tmp_path / "bench.json")])
     result = json.loads((tmp_path / "bench.json").read_text())
     assert result["env_steps_per_s"] > 0 and result["renders_per_s_one_camera"] > 0
+    assert result["renders_per_s_physics_render"] > 0
     assert result["physics_only_control_steps_per_s"] > result["env_steps_per_s"], "rendering costs time"
 
 

@@ -142,7 +142,7 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.envs.camera": set(),
     "tsmask_lite.envs.tasks": {"tsmask_lite.envs.arena", "tsmask_lite.envs.camera", "tsmask_lite.envs.props",
                                "tsmask_lite.envs.robot"},
-    "tsmask_lite.envs.bench": {"tsmask_lite.runtime", "tsmask_lite.envs"},
+    "tsmask_lite.envs.bench": {"tsmask_lite.atomic", "tsmask_lite.runtime", "tsmask_lite.envs"},
     "tsmask_lite.envs.experts": {"tsmask_lite.envs.props", "tsmask_lite.envs.tasks"},
     "tsmask_lite.viewer": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.envs", "tsmask_lite.evaluate",
                            "tsmask_lite.policy"},

@@ -3,7 +3,8 @@
 Runs ``--repeats`` blocks of ``--steps`` random-action steps of one task (both 64 x 64 cameras
 rendered every step, as a policy or the collector sees them) and reports the median rate; MuJoCo
 steps and renders on one core. Also the rate of physics alone and of rendering alone, to show
-where the time goes.
+where the time goes: one front frame from a kept ``Camera`` (what the observations do, see
+``envs/camera.py``) and through ``physics.render`` (a new ``Camera`` per frame, dm_control's default).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tsmask_lite.atomic import write_json_atomic
 from tsmask_lite.runtime import configure_rendering
 
 
@@ -39,6 +41,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     configure_rendering()
+    from dm_control.mujoco.engine import Camera
+
     from tsmask_lite.envs import make
 
     env = make(args.task, seed=0, image_size=args.image_size)
@@ -56,13 +60,14 @@ def main(argv: list[str] | None = None) -> None:
         "task": args.task, "image_size": args.image_size, "steps": args.steps, "repeats": args.repeats,
         "env_steps_per_s": env_rate,
         "physics_only_control_steps_per_s": _rate(lambda: [physics.step() for _ in range(substeps)], args.steps, args.repeats),
-        "renders_per_s_one_camera": _rate(lambda: physics.render(args.image_size, args.image_size, camera_id="front"),
+        "renders_per_s_one_camera": _rate(Camera(physics, args.image_size, args.image_size, "front").render,
                                           args.steps, args.repeats),
+        "renders_per_s_physics_render": _rate(
+            lambda: physics.render(args.image_size, args.image_size, camera_id="front"), args.steps, args.repeats),
     }
     print(json.dumps(result, indent=1))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1))
+        write_json_atomic(args.json, result)
 
 
 if __name__ == "__main__":
