@@ -77,11 +77,11 @@ def test_policy_rejects_bad_observations(trained):
 def test_chunk_controller_decodes_once_per_executed_part_of_a_chunk(trained):
     policy = trained[1]
     policy.execute = 4
-    controller = ChunkController(policy, batch=2)
+    controller = ChunkController(policy, batch=2, generator=torch.Generator().manual_seed(3))
     obs, text = observations(2), ["put the red cube in the bin"] * 2
     actions = [controller.act(obs, text) for _ in range(8)]
     assert controller.decodes == 2 and actions[0].shape == (2, 4)
-    first = policy.predict(obs, text)          # greedy decoding: the same chunk again
+    first = policy.predict(obs, text, torch.Generator().manual_seed(3))     # the same draw: the same chunk
     np.testing.assert_allclose(actions[0], first[:, 0])
     np.testing.assert_allclose(actions[3], first[:, 3])
 
@@ -226,8 +226,8 @@ def test_course_scale_switches_train_log_and_reload(tmp_path):
     assert meta["expert"]["aux_regression"] and meta["expert"]["aq_summary"] and meta["vlm"]["aq_readout"]
     assert loaded.model.aux_head is not None and loaded.model.backbone.aq_readout is not None
     obs = observations(2)
-    np.testing.assert_array_equal(loaded.predict(obs, ["put the red cube in the bin"] * 2),
-                                  policy.predict(obs, ["put the red cube in the bin"] * 2))
+    np.testing.assert_array_equal(loaded.predict(obs, ["put the red cube in the bin"] * 2, torch.Generator().manual_seed(0)),
+                                  policy.predict(obs, ["put the red cube in the bin"] * 2, torch.Generator().manual_seed(0)))
 
 
 @pytest.mark.parametrize("head", ["regression", "autoregressive"])
@@ -242,9 +242,10 @@ def test_baseline_heads_train_save_reload_and_act_through_the_same_policy(tmp_pa
     loaded, meta = TSMaskPolicy.load(tmp_path / "policy.safetensors")
     assert isinstance(loaded.model, BaselineModel) and meta["head"]["kind"] == head and "expert" not in meta
     obs = observations(3)
-    chunk = loaded.predict(obs, ["put the red cube in the bin"] * 3)
+    chunk = loaded.predict(obs, ["put the red cube in the bin"] * 3, torch.Generator().manual_seed(0))
     assert chunk.shape == (3, 8, 4)
-    np.testing.assert_array_equal(chunk, policy.predict(obs, ["put the red cube in the bin"] * 3))
+    np.testing.assert_array_equal(chunk, policy.predict(obs, ["put the red cube in the bin"] * 3,
+                                                        torch.Generator().manual_seed(0)))
     with pytest.raises(ValueError, match="history"):
         loaded.predict_tokens(loaded.observation_batch(obs, ["put the red cube in the bin"] * 3), return_history=True)
 
@@ -304,3 +305,14 @@ def test_layout_check_reports_a_collapsed_image_encoder(tmp_path):
     assert np.ptp(results[False]["p_x_positive"]) < 1e-5           # blind: the same answer for every layout
     with pytest.raises(ValueError, match="no episode of task"):
         layout_check(policy, dataset, "goal/blue_on_red")
+
+
+def test_the_policy_samples_tokens_by_default_and_greedy_is_repeatable(trained):
+    policy = trained[1]
+    assert policy.greedy is False                          # the paper's ReMask samples token values
+    batch = policy.observation_batch(observations(4), ["put the red cube in the bin"] * 4)
+    draws = [policy.predict_tokens(batch, torch.Generator().manual_seed(k)) for k in range(2)]
+    assert not torch.equal(draws[0], draws[1])
+    torch.testing.assert_close(policy.predict_tokens(batch, torch.Generator().manual_seed(0)), draws[0])
+    torch.testing.assert_close(policy.predict_tokens(batch, torch.Generator().manual_seed(0), greedy=True),
+                               policy.predict_tokens(batch, torch.Generator().manual_seed(1), greedy=True))

@@ -87,10 +87,11 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     g = torch.Generator().manual_seed(0)
     batch = observation(policy, train_batch)
     targets = torch.randint(0, cfg.num_bins, (train_batch, cfg.T, cfg.D), generator=g)
+    actions = policy.tokenizer.decode(targets)            # the normalised chunk, for the auxiliary loss
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
     def train_step() -> None:
-        loss = model.loss(batch, targets, generator=g)["loss"]
+        loss = model.loss(batch, targets, generator=g, actions=actions)["loss"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

@@ -252,12 +252,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workers", type=int, default=1, help="processes (tasks are shared out)")
     parser.add_argument("--num-iters", type=int, default=None, help="ReMask iterations (default: the checkpoint's)")
     parser.add_argument("--execute", type=int, default=None, help="actions executed per chunk (default: checkpoint's)")
+    parser.add_argument("--decode", choices=("sample", "greedy"), default=None,
+                        help="sample tokens (the paper's ReMask) or take the arg-max (default: the checkpoint's)")
     args = parser.parse_args(argv)
     if args.episodes_per_task < 1:
         parser.error("--episodes-per-task must be positive")
     configure_rendering()
     tasks = args.tasks or [t for s in (args.suites or SUITES) for t in list_tasks(s)]
     decoding = {k: v for k, v in (("num_iters", args.num_iters), ("execute", args.execute)) if v is not None}
+    if args.decode is not None:
+        decoding["greedy"] = args.decode == "greedy"
     try:
         summary = evaluate(args.checkpoint, tasks, args.episodes_per_task, args.seed, args.parallel, args.workers,
                            args.rollouts, args.videos, decoding)

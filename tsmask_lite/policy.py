@@ -47,7 +47,7 @@ class TSMaskPolicy:
     """
 
     def __init__(self, model: TSMaskModel | BaselineModel, normalizer: ActionNormalizer, words: WordTokenizer,
-                 num_iters: int = 8, execute: int = 4, greedy: bool = True, temperature: float = 1.0) -> None:
+                 num_iters: int = 8, execute: int = 4, greedy: bool = False, temperature: float = 1.0) -> None:
         T, D = model.T, model.D
         if normalizer.dim != D:
             raise ValueError(f"normaliser has {normalizer.dim} dimensions, the model predicts D = {D}")
@@ -88,9 +88,11 @@ class TSMaskPolicy:
 
     @torch.no_grad()
     def predict_tokens(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None,
-                       return_history: bool = False, cached: bool = True):
-        """ReMask-decode token grids (B, T, D) for an observation batch (and the history if asked)."""
-        return self.model.decode(dict(batch), num_iters=self.num_iters, cached=cached, greedy=self.greedy,
+                       return_history: bool = False, cached: bool = True, greedy: bool | None = None):
+        """ReMask-decode token grids (B, T, D) for an observation batch (and the history if asked);
+        ``greedy`` overrides the policy's setting for this call."""
+        greedy = self.greedy if greedy is None else greedy
+        return self.model.decode(dict(batch), num_iters=self.num_iters, cached=cached, greedy=greedy,
                                  temperature=self.temperature, generator=generator, return_history=return_history)
 
     def tokens_to_actions(self, tokens: torch.Tensor) -> np.ndarray:

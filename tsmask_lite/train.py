@@ -179,7 +179,7 @@ def validation_metrics(policy: TSMaskPolicy, dataset: DemonstrationDataset, wind
     idx = rng.choice(len(dataset), size=min(windows, len(dataset)), replace=False)
     batch = dataset.batch(np.sort(idx))
     policy.model.eval()
-    tokens = policy.predict_tokens(batch)
+    tokens = policy.predict_tokens(batch, greedy=True)
     valid = batch["valid"][..., None].expand_as(tokens)
     decoded = policy.tokenizer.decode(tokens)
     error = (decoded - batch["actions"]).abs()
