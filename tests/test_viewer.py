@@ -77,6 +77,17 @@ def test_viewer_rejects_a_corrupt_episode(tmp_path):
 
 
 @pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"), reason="Debian chromium not installed (.ci/run installs it)")
+def _cube_and_table_pixels(shot) -> tuple[int, int, int, int]:
+    image = cv2.imread(str(shot))[:, :, ::-1].astype(int)
+    scene = image[250:620, 330:930]             # the table from the initial camera; the GUI panel lies to the right
+    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+    saturation = scene.max(-1) - scene.min(-1)
+    red_cube = ((r > g + 40) & (r > b + 40)).sum()
+    green_and_blue_cubes = (((g > r + 30) | (b > r + 30)) & (saturation > 30)).sum()
+    table = ((abs(r - g) < 20) & (r > g) & (g > b) & (r > 150) & (saturation < 40)).sum()   # a pale warm grey
+    return red_cube, green_and_blue_cubes, table, r.size
+
+
 def test_browser_renders_the_3d_scene(episode, tmp_path):
     assert CHROMIUM, "CI must install Debian chromium for the browser test"
     viewer = RolloutViewer([episode], port=_free_port())
@@ -87,23 +98,20 @@ def test_browser_renders_the_3d_scene(episode, tmp_path):
                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
                    "--enable-unsafe-swiftshader", "--virtual-time-budget=10000", "--window-size=1280,800",
                    f"--screenshot={shot}", viewer.url]
-        for attempt in range(2):          # software WebGL on a loaded machine can stall once; try again
+        # software WebGL on a loaded machine can stall, or shoot before the scene has arrived: try again once
+        for attempt in range(2):
             try:
                 subprocess.run([*command, f"--user-data-dir={tempfile.mkdtemp()}"], capture_output=True,
                                timeout=240, check=True)
-                break
             except subprocess.TimeoutExpired:
                 if attempt:
                     raise
+                continue
+            red_cube, green_and_blue_cubes, table, pixels = _cube_and_table_pixels(shot)
+            if red_cube > 200 and green_and_blue_cubes > 400:
+                break
     finally:
         viewer.stop()
-    image = cv2.imread(str(shot))[:, :, ::-1].astype(int)
-    scene = image[250:620, 330:930]             # the table from the initial camera; the GUI panel lies to the right
-    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
-    saturation = scene.max(-1) - scene.min(-1)
-    red_cube = ((r > g + 40) & (r > b + 40)).sum()
-    green_and_blue_cubes = (((g > r + 30) | (b > r + 30)) & (saturation > 30)).sum()
-    table = ((abs(r - g) < 20) & (r > g) & (g > b) & (r > 150) & (saturation < 40)).sum()   # a pale warm grey
     assert red_cube > 200 and green_and_blue_cubes > 400, (
         f"the cubes are missing from the screenshot ({red_cube} red, {green_and_blue_cubes} green/blue pixels)")
-    assert table > 0.2 * r.size, f"the table is missing ({table} of {r.size} pixels)"
+    assert table > 0.2 * pixels, f"the table is missing ({table} of {pixels} pixels)"

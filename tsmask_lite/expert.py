@@ -7,7 +7,7 @@ the corresponding layers of the backbone network": block l (Bridge Attention + F
 task keys/values from VLM layer l (``layer_aligned=True``). ``layer_aligned=False`` conditions every
 block on the last VLM layer only: the ablation the paper's bridge argues against.
 
-``aq_summary=True`` (off by default; not in the paper) adds a linear read-out of the last layer's AQ
+``aq_summary=True`` (on in the training defaults, off in a bare ``ExpertConfig``; not in the paper) adds a linear read-out of the last layer's AQ
 stream to every action token's input embedding, a direct path that does not depend on attention
 learning to find the Action Queries (see README, "what the diagnostics found").
 """

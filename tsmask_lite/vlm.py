@@ -14,7 +14,7 @@ features per image with an MLP projector into a Qwen2.5-0.5B. Here, at small sca
 * the instruction is embedded word by word (``instruction.WordTokenizer``), proprioception is one
   token (standardised with the training data's statistics, ``ProprioEncoder``), the Action Queries
   are appended, and L bidirectional transformer layers follow;
-* ``aq_readout=True`` (off by default, a course-scale addition): the Action Queries start from a
+* ``aq_readout=True`` (on in the training defaults, off in a bare ``VLMConfig``; a course-scale addition): the Action Queries start from a
   linear read-out of all vision tokens, so the AQ stream knows *which* token saw what. Measured on
   one task (``object/red_cube_in_bin``, 900 steps, L1 regression of the next action from the AQ
   states, ``python -m tsmask_lite.probe``): the training x error stays at 0.32 (the median
