@@ -72,20 +72,14 @@ class RotaryEmbedding(nn.Module):
 
 @dataclass
 class ConditionKV:
-    """Keys and values of the AQ and task streams for one Bridge Attention layer, RoPE applied.
+    """The AQ and task keys and values of one Bridge Attention layer, computed once per chunk.
 
-    ``task_padding`` (batch, N_task) is True at padded task tokens (they get no attention).
-    ``keys`` and ``values`` are the AQ and task branches joined, the task keys already scaled by
-    tanh(g), and ``key_padding`` their padding (None without task padding): what every ReMask
-    iteration reuses. ``aq_summary`` (batch, width), when the expert uses one, is added to every
-    action token's input.
+    ``keys`` (B, H, N_aq + N_task, hd) are the AQ keys then the task keys, RoPE applied per branch and
+    the task keys already scaled by tanh(g); ``values`` likewise (unscaled); ``key_padding``
+    (B, N_aq + N_task) is True at padded task tokens (they get no attention), None without padding.
+    ``aq_summary`` (batch, width), when the expert uses one, is added to every action token's input.
     """
 
-    k_aq: torch.Tensor
-    v_aq: torch.Tensor
-    k_task: torch.Tensor
-    v_task: torch.Tensor
-    task_padding: torch.Tensor | None
     keys: torch.Tensor
     values: torch.Tensor
     key_padding: torch.Tensor | None
@@ -135,7 +129,7 @@ class BridgeAttention(nn.Module):
         keys = torch.cat([k_aq, torch.tanh(self.gate) * k_task], dim=2)
         values = torch.cat([v_aq, v_task], dim=2)
         key_padding = None if task_padding is None else F.pad(task_padding, (k_aq.shape[2], 0), value=False)
-        return ConditionKV(k_aq, v_aq, k_task, v_task, task_padding, keys, values, key_padding)
+        return ConditionKV(keys, values, key_padding)
 
     def forward(self, x: torch.Tensor, aq: torch.Tensor | None = None, task: torch.Tensor | None = None,
                 task_padding: torch.Tensor | None = None, condition: ConditionKV | None = None,
@@ -151,8 +145,8 @@ class BridgeAttention(nn.Module):
             if aq is None or task is None:
                 raise ValueError("give the VLM states aq and task, or a precomputed condition")
             condition = self.condition_kv(aq, task, task_padding)
-        if condition.k_aq.shape[0] != x.shape[0]:
-            raise ValueError(f"batch of x ({x.shape[0]}) and of the condition ({condition.k_aq.shape[0]}) differ")
+        if condition.keys.shape[0] != x.shape[0]:
+            raise ValueError(f"batch of x ({x.shape[0]}) and of the condition ({condition.keys.shape[0]}) differ")
         q = self.rope(self._heads(self.q_proj(x)))
         k_self, v_self = self._kv(self.kv_self, x)
         keys = torch.cat([k_self, condition.keys], dim=2)
