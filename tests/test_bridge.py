@@ -96,6 +96,23 @@ def test_padded_task_keys_get_no_attention():
     torch.testing.assert_close(attn(x, aq, task2, task_padding=pad), out, rtol=1e-4, atol=1e-5)
 
 
+def test_mask_built_once_per_chunk_equals_the_per_call_mask_and_no_padding_means_no_mask():
+    torch.manual_seed(0)
+    attn = BridgeAttention(W, H)
+    x, aq, task = streams()
+    pad = torch.zeros(B, N_TASK, dtype=torch.bool)
+    pad[0, -3:] = True
+    once = attn.condition_kv(aq, task, pad, num_self=M)
+    assert once.attn_mask.shape == (B, 1, 1, M + N_AQ + N_TASK) and not once.attn_mask[0, ..., -3:].any()
+    assert once.attn_mask[1].all() and once.attn_mask[:, ..., :M + N_AQ].all()
+    per_call = attn.condition_kv(aq, task, pad)
+    assert per_call.attn_mask is None and per_call.key_padding is not None
+    torch.testing.assert_close(attn(x, condition=once), attn(x, condition=per_call))
+    unpadded = attn.condition_kv(aq, task, torch.zeros(B, N_TASK, dtype=torch.bool), num_self=M)
+    assert unpadded.key_padding is None and unpadded.attn_mask is None
+    torch.testing.assert_close(attn(x, condition=unpadded), attn(x, aq, task))
+
+
 def test_precomputed_condition_equals_direct():
     torch.manual_seed(0)
     attn = BridgeAttention(W, H, cond_width=24)
@@ -145,3 +162,13 @@ def test_rope_fast_path_equals_the_written_out_rotation_and_caches_it():
     assert rope.rotation(5, torch.float32, x.device) is rope.rotation(5, torch.float32, x.device)
     with pytest.raises(ValueError, match="expected x"):
         rope(torch.randn(2, 5, 6))
+
+
+def test_rotations_cached_during_inference_still_serve_training():
+    torch.manual_seed(0)
+    attn = BridgeAttention(W, H)
+    x, aq, task = streams()
+    with torch.inference_mode():
+        attn(x, aq, task)                     # fills the RoPE cache inside inference mode
+    attn(x.requires_grad_(), aq, task).sum().backward()
+    assert x.grad is not None and attn.q_proj.weight.grad is not None

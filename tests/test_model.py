@@ -37,6 +37,24 @@ def test_vlm_returns_every_layer_and_token_roles():
     assert not torch.allclose(out.hidden_states[0], out.hidden_states[1])
 
 
+def test_cameras_encoded_in_one_call_equal_one_call_per_camera():
+    model, words = tiny_model(layers=3)
+    vlm = model.backbone.eval()
+    batch = tiny_batch(words)
+    seen = []
+    hook = vlm.layers[0].register_forward_pre_hook(lambda module, args: seen.append(args[0]))
+    with torch.no_grad():
+        vlm(batch)
+        hook.remove()
+        sentence = vlm.instruction_vector(batch["instruction_ids"], batch["instruction_padding"])
+        n = vlm.config.image_grid ** 2
+        for k, name in enumerate(vlm.config.cameras):
+            image = batch[name].float() / 255 if batch[name].dtype == torch.uint8 else batch[name]
+            expected = (vlm.image_encoder(image, sentence) + vlm.camera_embedding[k]
+                        + vlm.position_embedding[k * n:(k + 1) * n] + sentence[:, None])
+            torch.testing.assert_close(seen[0][:, k * n:(k + 1) * n], expected, rtol=1e-5, atol=1e-5)
+
+
 def test_instruction_changes_the_vision_tokens_only_with_film():
     for film, expect_change in ((True, True), (False, False)):
         model, words = tiny_model(film=film)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
-from tsmask_lite.timing import median_ms
+from tsmask_lite.timing import interleaved_median_ms, median_ms
 from tsmask_lite.toy_task import (TOY_INSTRUCTIONS, ToyTrajectoryTask, evaluate_toy_model, load_toy_model,
                                   make_toy_model, save_toy_model, train_toy_model)
 
@@ -38,6 +38,18 @@ def test_median_ms_restores_threads():
     assert torch.get_num_threads() == before
     with pytest.raises(ValueError, match="repeats"):
         median_ms(lambda: None, repeats=0)
+
+
+def test_interleaved_median_ms_runs_each_function_in_turn():
+    order = []
+    before = torch.get_num_threads()
+    t = interleaved_median_ms({"a": lambda: order.append("a"), "b": lambda: order.append("b")}, repeats=4, warmup=1,
+                              threads=1)
+    assert set(t) == {"a", "b"} and t["a"]["repeats"] == 4 and t["b"]["p10"] <= t["b"]["median"] <= t["b"]["p90"]
+    assert order == ["a", "b", "a", "b", "b", "a", "a", "b", "b", "a"]     # warm-up, then rotating rounds
+    assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="repeats"):
+        interleaved_median_ms({"a": lambda: None}, repeats=0)
 
 
 def test_toy_task_samples():

@@ -87,7 +87,7 @@ class AutoregressiveHead(nn.Module):
             x = layer(x, memory, backbone.padding)
         return self.head(x).view(b, self.T, self.D, self.num_bins)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def decode(self, backbone: BackboneOutput, greedy: bool = True,
                generator: torch.Generator | None = None) -> torch.Tensor:
         """Token grids (B, T, D), one token per pass with a key-value cache (T * D passes)."""
@@ -173,7 +173,7 @@ class BaselineModel(nn.Module):
         """Bins per action dimension."""
         return self.config.num_bins
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def decode(self, batch: dict[str, torch.Tensor], greedy: bool = True,
                generator: torch.Generator | None = None, return_history: bool = False,
                **remask_settings) -> torch.Tensor:

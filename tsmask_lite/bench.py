@@ -4,7 +4,8 @@ For one observation of the LIBERO-mini interface, the latency of producing one T
 ``remask_ms`` (ReMask, VLM run once, its per-layer task/AQ keys and values cached across the I
 iterations), ``naive_remask_ms`` (the same, recomputing VLM and keys every iteration), ``ar_ms``
 (the same T x D tokens one at a time with a key-value cache: T * D passes) and ``regression_ms``
-(an L1-regression head in one pass). Medians over ``--repeats`` runs after warm-up, on one thread
+(an L1-regression head in one pass). Medians over ``--repeats`` rounds after warm-up (each round
+times the four in turn, so load changes on a shared machine hit all four alike), on one thread
 and on all threads; also ReMask time against I, training steps per second of the TS-Mask loss,
 the process's peak memory, and ``realtime_factor``: compute time per second of robot time when
 ``execute`` of the T actions run per chunk at the environment's control rate (rendering not counted).
@@ -25,7 +26,7 @@ import torch
 from tsmask_lite.atomic import write_json_atomic
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.policy import TSMaskPolicy
-from tsmask_lite.timing import median_ms
+from tsmask_lite.timing import interleaved_median_ms, median_ms
 
 CONTROL_TIMESTEP = 0.05          # seconds per action (tsmask_lite.envs.tasks.CONTROL_TIMESTEP)
 SHIPPED = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
@@ -54,15 +55,15 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     obs = observation(policy)
     I = policy.num_iters
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def remask(cached: bool = True, num_iters: int = I) -> torch.Tensor:
         return model.decode(obs, num_iters=num_iters, cached=cached, greedy=True)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def autoregressive() -> torch.Tensor:
         return ar.decode(model.backbone(obs))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def regress() -> torch.Tensor:
         return regression(model.backbone(obs))
 
@@ -70,20 +71,17 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     result: dict = {"T": cfg.T, "D": cfg.D, "num_iters": I, "execute": policy.execute, "repeats": repeats,
                     "threads_all": all_threads}
     for label, threads in (("1_thread", 1), ("all_threads", all_threads)):
-        result[label] = {
-            "remask_ms": median_ms(remask, repeats, 5, threads)["median"],
-            "naive_remask_ms": median_ms(lambda: remask(cached=False), repeats, 5, threads)["median"],
-            "ar_ms": median_ms(autoregressive, repeats, 5, threads)["median"],
-            "regression_ms": median_ms(regress, repeats, 5, threads)["median"],
-        }
+        timed = interleaved_median_ms({"remask_ms": remask, "naive_remask_ms": lambda: remask(cached=False),
+                                       "ar_ms": autoregressive, "regression_ms": regress}, repeats, 5, threads)
+        result[label] = {name: stats["median"] for name, stats in timed.items()}
     one = result["1_thread"]
     result.update(one)                       # the headline keys: one thread, default I
     result["remask_vs_ar_speedup"] = one["ar_ms"] / one["remask_ms"]
     result["cached_vs_naive_speedup"] = one["naive_remask_ms"] / one["remask_ms"]
     robot_seconds = policy.execute * CONTROL_TIMESTEP
     result["realtime_factor"] = one["remask_ms"] / 1000 / robot_seconds
-    result["remask_ms_by_iters"] = {str(i): median_ms(lambda i=i: remask(num_iters=i), max(10, repeats // 5), 2, 1)["median"]
-                                    for i in iters}
+    by_iters = interleaved_median_ms({str(i): lambda i=i: remask(num_iters=i) for i in iters}, max(10, repeats // 5), 2, 1)
+    result["remask_ms_by_iters"] = {i: stats["median"] for i, stats in by_iters.items()}
     g = torch.Generator().manual_seed(0)
     batch = observation(policy, train_batch)
     targets = torch.randint(0, cfg.num_bins, (train_batch, cfg.T, cfg.D), generator=g)

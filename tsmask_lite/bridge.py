@@ -49,9 +49,10 @@ class RotaryEmbedding(nn.Module):
         same for every layer call, so ReMask's iterations do not recompute sines and cosines)."""
         key = (n, dtype, device)
         if key not in self._rotations:
-            basis = torch.eye(self.head_dim, dtype=dtype, device=device)[:, None, :].expand(-1, n, -1)  # (hd, n, hd)
-            # row i of matrix p is basis vector i rotated to position p, so x_p @ R[p] rotates x_p
-            self._rotations[key] = self(basis, torch.arange(n, device=device)).transpose(0, 1).contiguous()
+            with torch.inference_mode(False):     # a cache filled during inference must still serve training
+                basis = torch.eye(self.head_dim, dtype=dtype, device=device)[:, None, :].expand(-1, n, -1)  # (hd, n, hd)
+                # row i of matrix p is basis vector i rotated to position p, so x_p @ R[p] rotates x_p
+                self._rotations[key] = self(basis, torch.arange(n, device=device)).transpose(0, 1).contiguous()
         return self._rotations[key]
 
     def forward(self, x: torch.Tensor, positions: torch.Tensor | None = None) -> torch.Tensor:
@@ -77,6 +78,8 @@ class ConditionKV:
     ``keys`` (B, H, N_aq + N_task, hd) are the AQ keys then the task keys, RoPE applied per branch and
     the task keys already scaled by tanh(g); ``values`` likewise (unscaled); ``key_padding``
     (B, N_aq + N_task) is True at padded task tokens (they get no attention), None without padding.
+    ``attn_mask`` (B, 1, 1, num_self + N_aq + N_task), True where attention is allowed, is the padding
+    already extended over ``num_self`` action tokens (built once per chunk, not once per iteration).
     ``aq_summary`` (batch, width), when the expert uses one, is added to every action token's input.
     """
 
@@ -84,6 +87,7 @@ class ConditionKV:
     values: torch.Tensor
     key_padding: torch.Tensor | None
     aq_summary: torch.Tensor | None = None
+    attn_mask: torch.Tensor | None = None
 
 
 class BridgeAttention(nn.Module):
@@ -115,9 +119,13 @@ class BridgeAttention(nn.Module):
         k, v = self._heads(k), self._heads(v)
         return self.rope(k), v
 
-    def condition_kv(self, aq: torch.Tensor, task: torch.Tensor,
-                     task_padding: torch.Tensor | None = None) -> ConditionKV:
-        """AQ and task keys/values from VLM states aq (B, N_aq, C) and task (B, N_task, C)."""
+    def condition_kv(self, aq: torch.Tensor, task: torch.Tensor, task_padding: torch.Tensor | None = None,
+                     num_self: int | None = None) -> ConditionKV:
+        """AQ and task keys/values from VLM states aq (B, N_aq, C) and task (B, N_task, C).
+
+        With ``num_self`` (the number of action tokens ``forward`` will get) the attention mask is built
+        here once; padding with no padded token is dropped (unmasked attention is the same and faster).
+        """
         if aq.dim() != 3 or task.dim() != 3 or aq.shape[0] != task.shape[0]:
             raise ValueError(f"aq and task must be (batch, tokens, width) with one batch size, got "
                              f"{tuple(aq.shape)} and {tuple(task.shape)}")
@@ -128,8 +136,16 @@ class BridgeAttention(nn.Module):
         # tanh(g) Q K_task^T == Q (tanh(g) K_task)^T: scale the task keys, then one softmax over all keys
         keys = torch.cat([k_aq, torch.tanh(self.gate) * k_task], dim=2)
         values = torch.cat([v_aq, v_task], dim=2)
-        key_padding = None if task_padding is None else F.pad(task_padding, (k_aq.shape[2], 0), value=False)
-        return ConditionKV(keys, values, key_padding)
+        if task_padding is None or (num_self is not None and not task_padding.any()):
+            return ConditionKV(keys, values, None)
+        key_padding = F.pad(task_padding, (k_aq.shape[2], 0), value=False)
+        attn_mask = None if num_self is None else self._allowed(key_padding, num_self)
+        return ConditionKV(keys, values, key_padding, attn_mask=attn_mask)
+
+    @staticmethod
+    def _allowed(key_padding: torch.Tensor, num_self: int) -> torch.Tensor:
+        """(B, 1, 1, num_self + N) True where a query may attend: every self key, unpadded AQ/task keys."""
+        return ~F.pad(key_padding, (num_self, 0), value=False)[:, None, None, :]
 
     def forward(self, x: torch.Tensor, aq: torch.Tensor | None = None, task: torch.Tensor | None = None,
                 task_padding: torch.Tensor | None = None, condition: ConditionKV | None = None,
@@ -151,9 +167,9 @@ class BridgeAttention(nn.Module):
         k_self, v_self = self._kv(self.kv_self, x)
         keys = torch.cat([k_self, condition.keys], dim=2)
         values = torch.cat([v_self, condition.values], dim=2)
-        allowed = None
-        if condition.key_padding is not None:
-            allowed = ~F.pad(condition.key_padding, (k_self.shape[2], 0), value=False)[:, None, None, :]
+        allowed = condition.attn_mask
+        if condition.key_padding is not None and (allowed is None or allowed.shape[-1] != keys.shape[2]):
+            allowed = self._allowed(condition.key_padding, k_self.shape[2])
         if return_attention:
             logits = q @ keys.transpose(-1, -2) / math.sqrt(self.head_dim)
             if allowed is not None:

@@ -65,12 +65,12 @@ class DecodeStep:
 def _choose(logits: torch.Tensor, temperature: float, greedy: bool,
             generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample (Gumbel-max) or take the arg-max of softmax(logits / temperature); return ids and probs."""
-    scaled = logits.float() / temperature
+    scaled = logits.float() if temperature == 1 else logits.float() / temperature
     if greedy:
         choice = scaled.argmax(dim=-1)
     else:
         u = torch.rand(scaled.shape, generator=generator).to(scaled.device).clamp_(1e-12, 1 - 1e-12)
-        choice = (scaled - torch.log(-torch.log(u))).argmax(dim=-1)
+        choice = (scaled - u.log_().neg_().log_()).argmax(dim=-1)          # Gumbel noise log(-log u), in place
     confidence = scaled.softmax(dim=-1).gather(-1, choice.unsqueeze(-1)).squeeze(-1)
     return choice, confidence
 
@@ -99,7 +99,8 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         if logits.shape[-1] > mask_id:
             raise ValueError(f"predict returned {logits.shape[-1]} logits per token, but ids >= mask_id {mask_id} "
                              f"are reserved for [MASK]")
-        if (mask & ~torch.isfinite(logits).all(dim=-1)).any():
+        # one reduction in the usual case; the position-wise check only when something is not finite
+        if not torch.isfinite(logits.sum()) and (mask & ~torch.isfinite(logits).all(dim=-1)).any():
             raise ValueError("predict returned NaN or inf logits at masked positions")
         choice, confidence = _choose(logits, temperature, greedy, generator)
         filled = mask

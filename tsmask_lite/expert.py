@@ -80,7 +80,7 @@ class ActionExpert(nn.Module):
         for l, (block, norm) in enumerate(zip(self.blocks, self.cond_norms)):
             states = norm(backbone.hidden_states[l if cfg.layer_aligned else -1])
             conditions.append(block.attn.condition_kv(states[:, backbone.aq_index], states[:, backbone.task_index],
-                                                      task_padding))
+                                                      task_padding, num_self=cfg.T * cfg.D))
         if self.aq_summary is not None:
             aq = backbone.hidden_states[-1][:, backbone.aq_index]
             if aq.shape[1] != cfg.num_aq:

@@ -86,7 +86,7 @@ class TSMaskPolicy:
         batch["instruction_ids"], batch["instruction_padding"] = self.words.encode(list(instructions))
         return batch
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_tokens(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None,
                        return_history: bool = False, cached: bool = True, greedy: bool | None = None):
         """ReMask-decode token grids (B, T, D) for an observation batch (and the history if asked);

@@ -33,6 +33,37 @@ def median_ms(fn: Callable[[], object], repeats: int = 20, warmup: int = 3, thre
             times.append((time.perf_counter() - start) * 1e3)
     finally:
         torch.set_num_threads(previous)
-    times.sort()
+    return _summary(times)
+
+
+def _summary(times: list[float]) -> dict[str, float]:
+    times = sorted(times)
     return {"median": statistics.median(times), "p10": times[int(0.1 * (len(times) - 1))],
-            "p90": times[int(0.9 * (len(times) - 1))], "repeats": repeats}
+            "p90": times[int(0.9 * (len(times) - 1))], "repeats": len(times)}
+
+
+def interleaved_median_ms(fns: dict[str, Callable[[], object]], repeats: int = 20, warmup: int = 3,
+                          threads: int | None = None) -> dict[str, dict[str, float]]:
+    """``median_ms`` for several functions measured in turn: each of the ``repeats`` rounds runs every
+    function once (the order rotating), so a change in the machine's load hits all of them alike and
+    their ratios stay meaningful on a shared machine. Returns one ``median_ms``-style dict per name.
+    """
+    if repeats < 1 or warmup < 0:
+        raise ValueError(f"repeats must be >= 1 and warmup >= 0, got {repeats} and {warmup}")
+    names = list(fns)
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        for _ in range(warmup):
+            for name in names:
+                fns[name]()
+        times: dict[str, list[float]] = {name: [] for name in names}
+        for r in range(repeats):
+            for name in names[r % len(names):] + names[:r % len(names)]:
+                start = time.perf_counter()
+                fns[name]()
+                times[name].append((time.perf_counter() - start) * 1e3)
+    finally:
+        torch.set_num_threads(previous)
+    return {name: _summary(values) for name, values in times.items()}

@@ -291,12 +291,17 @@ class LiteVLM(nn.Module):
         words = self.word_embedding(ids)                                        # (B, W, w)
         sentence = self.instruction_vector(ids, word_pad, words)
         parts, padding = [], []
-        for k, name in enumerate(cfg.cameras):
-            image = _as_float_image(batch[name], name, cfg.image_size)
-            if image.shape[0] != b:
-                raise ValueError(f"camera {name!r} has batch {image.shape[0]}, the instruction {b}")
-            parts.append(self.image_encoder(image, sentence) + self.camera_embedding[k])
-            padding.append(torch.zeros(b, cfg.image_grid ** 2, dtype=torch.bool, device=ids.device))
+        if cfg.cameras:
+            images = []
+            for name in cfg.cameras:
+                images.append(_as_float_image(batch[name], name, cfg.image_size))
+                if images[-1].shape[0] != b:
+                    raise ValueError(f"camera {name!r} has batch {images[-1].shape[0]}, the instruction {b}")
+            # the encoder is shared by the cameras: one call on all of them (fewer, larger operations)
+            tokens = self.image_encoder(torch.cat(images), sentence.repeat(len(images), 1))
+            for k, camera_tokens in enumerate(tokens.split(b)):
+                parts.append(camera_tokens + self.camera_embedding[k])
+                padding.append(torch.zeros(b, cfg.image_grid ** 2, dtype=torch.bool, device=ids.device))
         parts.append(words)
         padding.append(word_pad)
         if cfg.proprio_dim:
