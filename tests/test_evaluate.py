@@ -8,7 +8,8 @@ import pytest
 
 from tsmask_lite.collect import episode_seed
 from tsmask_lite.data import load_episode
-from tsmask_lite.evaluate import chunk_path, evaluation_seed, main, summarise, wilson_interval
+from tsmask_lite.envs import list_tasks
+from tsmask_lite.evaluate import chunk_path, evaluation_seed, first_episodes, main, summarise, wilson_interval
 from tsmask_lite.train import train
 
 from test_policy_and_train import tiny_config
@@ -39,6 +40,21 @@ def test_summary_pools_suites_and_averages_tasks():
     assert s["suites"] == {"spatial": 0.75, "long": 0.0}
     assert s["average_success"] == pytest.approx(0.5) and s["episodes"] == 6
     assert s["intervals"]["long"][0] == 0
+
+
+def test_first_episodes_rebuilds_the_shorter_runs_outcomes_from_the_failed_seeds():
+    tasks = list_tasks()[:2]
+    outcomes = {tasks[0]: [True, False, True, False], tasks[1]: [False, True, True, True]}
+    seeds = {t: [evaluation_seed(3, list_tasks().index(t), e) for e in range(4)] for t in tasks}
+    summary = summarise(outcomes)
+    summary.update(seed=3, episodes_per_task=4,
+                   failed_seeds={t: [s for s, ok in zip(seeds[t], outcomes[t]) if not ok] for t in tasks})
+    assert first_episodes(summary, 4)["tasks"] == summary["tasks"]
+    two = first_episodes(summary, 2)
+    assert two["tasks"] == {tasks[0]: 0.5, tasks[1]: 0.5} and two["episodes"] == 4
+    assert two == summarise({t: o[:2] for t, o in outcomes.items()})
+    with pytest.raises(ValueError, match="episodes_per_task"):
+        first_episodes(summary, 5)
 
 
 def test_chunk_path_integrates_clipped_deltas():

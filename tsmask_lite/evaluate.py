@@ -183,6 +183,21 @@ def summarise(outcomes: dict[str, list[bool]]) -> dict:
             "suites": suites, "tasks": tasks, "intervals": {k: [round(a, 4), round(b, 4)] for k, (a, b) in intervals.items()}}
 
 
+def first_episodes(summary: dict, episodes_per_task: int) -> dict:
+    """``summarise`` of only the first ``episodes_per_task`` episodes of each task of an ``evaluate``
+    summary (rebuilt from its ``failed_seeds``): the same layouts as a shorter run with the same seed,
+    so two policies evaluated with different episode counts can be compared on identical layouts."""
+    if not 1 <= episodes_per_task <= summary["episodes_per_task"]:
+        raise ValueError(f"episodes_per_task must lie in [1, {summary['episodes_per_task']}], got {episodes_per_task}")
+    all_tasks = list_tasks()
+    outcomes = {}
+    for task, failed in summary["failed_seeds"].items():
+        failed = set(failed)
+        seeds = [evaluation_seed(summary["seed"], all_tasks.index(task), e) for e in range(episodes_per_task)]
+        outcomes[task] = [s not in failed for s in seeds]
+    return summarise(outcomes)
+
+
 def _evaluate_task(job: tuple) -> tuple[str, list[dict]]:
     checkpoint, task, seeds, parallel, record, decoding, threads = job
     torch.set_num_threads(threads)
