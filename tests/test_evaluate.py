@@ -88,6 +88,13 @@ def test_unknown_task_is_an_error_listing_valid_ones(tmp_path):
         main(["--checkpoint", "x.safetensors", "--tasks", "spatial/nope"])
 
 
+@pytest.mark.parametrize("value", ["0", "-1", "nan"])
+def test_temperature_must_be_a_positive_number(value, capsys):
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", "x.safetensors", "--temperature", value])
+    assert "--temperature must be a positive number" in capsys.readouterr().err
+
+
 def test_diagnosis_of_a_finished_and_an_unfinished_episode():
     from tsmask_lite.evaluate import describe, diagnose
 

@@ -269,12 +269,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--execute", type=int, default=None, help="actions executed per chunk (default: checkpoint's)")
     parser.add_argument("--decode", choices=("sample", "greedy"), default=None,
                         help="sample tokens (the paper's ReMask) or take the arg-max (default: the checkpoint's)")
+    parser.add_argument("--temperature", type=float, default=None,
+                        help="softmax temperature of sampled tokens (default: the checkpoint's)")
     args = parser.parse_args(argv)
     if args.episodes_per_task < 1:
         parser.error("--episodes-per-task must be positive")
+    if args.temperature is not None and not (args.temperature > 0 and math.isfinite(args.temperature)):
+        parser.error(f"--temperature must be a positive number, got {args.temperature}")
     configure_rendering()
     tasks = args.tasks or [t for s in (args.suites or SUITES) for t in list_tasks(s)]
-    decoding = {k: v for k, v in (("num_iters", args.num_iters), ("execute", args.execute)) if v is not None}
+    decoding = {k: v for k, v in (("num_iters", args.num_iters), ("execute", args.execute),
+                                  ("temperature", args.temperature)) if v is not None}
     if args.decode is not None:
         decoding["greedy"] = args.decode == "greedy"
     try:
