@@ -39,6 +39,20 @@ def test_cached_autoregressive_decoding_equals_recomputing_the_sequence():
     assert torch.equal(cached, tokens)
 
 
+def test_cached_cross_attention_equals_multihead_attention_with_padding():
+    out, ar, _ = backbone_and_heads()
+    assert out.padding.any()                                   # the instruction is padded: the mask matters
+    layer = ar.layers[0].eval()
+    h = torch.randn(3, 2, 32)
+    with torch.no_grad():
+        reference = layer.cross(h, out.hidden_states[-1], out.hidden_states[-1], key_padding_mask=out.padding,
+                                need_weights=False)[0]
+        cache = {}
+        torch.testing.assert_close(layer._cached_cross(h, out.hidden_states[-1], out.padding, cache), reference)
+        assert cache["memory_k"].shape == (3, 4, out.hidden_states[-1].shape[1], 8)
+        torch.testing.assert_close(layer._cached_cross(h, out.hidden_states[-1] * 0, out.padding, cache), reference)
+
+
 def test_regression_head_range_and_masked_l1():
     out, _, regression = backbone_and_heads()
     actions = regression(out)

@@ -2,7 +2,8 @@
 
 * ``AutoregressiveHead``: the same T x D tokens predicted one at a time, left to right in time-major
   order (OpenVLA / RT-2 style): a causal transformer decoder with cross-attention to the VLM's last
-  layer. Decoding reuses a key-value cache, so each of the T * D passes processes one new token.
+  layer. Decoding reuses a key-value cache (its own tokens' keys and values, and the VLM memory's projected
+  once per chunk), so each of the T * D passes processes one new token.
 * ``RegressionHead``: one pass from the Action Queries to T x D continuous actions, trained with an
   L1 loss (the VLA-Adapter / OpenVLA-OFT style).
 
@@ -60,8 +61,26 @@ class _DecoderLayer(nn.Module):
             attended = nn.functional.scaled_dot_product_attention(q, k, v, is_causal=True)
         x = x + self.self_out(attended.transpose(1, 2).flatten(2))
         h = self.norm_cross(x)
-        x = x + self.cross(h, memory, memory, key_padding_mask=memory_padding, need_weights=False)[0]
+        if cache is None:
+            x = x + self.cross(h, memory, memory, key_padding_mask=memory_padding, need_weights=False)[0]
+        else:
+            x = x + self._cached_cross(h, memory, memory_padding, cache)
         return x + self.ffn(self.norm_ffn(x))
+
+    def _cached_cross(self, h: torch.Tensor, memory: torch.Tensor, memory_padding: torch.Tensor,
+                      cache: dict) -> torch.Tensor:
+        """``self.cross`` with the memory's keys and values projected once per chunk (the VLM states do
+        not change between the T * D passes), as ReMask reuses its task/AQ keys and values."""
+        w, b = self.cross.in_proj_weight, self.cross.in_proj_bias
+        width = h.shape[-1]
+        if "memory_k" not in cache:
+            k, v = nn.functional.linear(memory, w[width:], b[width:]).chunk(2, dim=-1)
+            cache["memory_k"], cache["memory_v"] = self._heads(k), self._heads(v)
+            cache["memory_allowed"] = ~memory_padding[:, None, None, :]
+        q = self._heads(nn.functional.linear(h, w[:width], b[:width]))
+        attended = nn.functional.scaled_dot_product_attention(q, cache["memory_k"], cache["memory_v"],
+                                                              attn_mask=cache["memory_allowed"])
+        return self.cross.out_proj(attended.transpose(1, 2).flatten(2))
 
 
 class AutoregressiveHead(nn.Module):
