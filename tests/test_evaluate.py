@@ -2,6 +2,7 @@
 real (short) run of a policy in the environment writing the JSON the issue asks for."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -123,3 +124,32 @@ def test_viewer_opens_policy_rollouts_with_their_predicted_paths(tmp_path):
     finally:
         viewer.stop()
     assert len(list((tmp_path / "live").glob("*.npz"))) == 1
+
+
+def test_offline_metrics_scores_checkpoints_beside_the_median_action(tmp_path):
+    import shutil
+
+    from tsmask_lite.offline_metrics import main as offline_main
+
+    data = tmp_path / "demos"
+    (data / "episodes").mkdir(parents=True)
+    manifest = json.loads(Path("data/sample/manifest.json").read_text())
+    entries = []
+    for entry in manifest["episodes"][:2]:                      # two tasks, three copies of their episode each
+        for k in range(3):
+            name = entry["file"].replace("__0000", f"__{k:04d}")
+            shutil.copy(Path("data/sample") / entry["file"], data / name)
+            entries.append({**entry, "file": name})
+    manifest.update(episodes=entries, tasks=[e["task"] for e in manifest["episodes"][:2]])
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    run = tmp_path / "run"
+    train(tiny_config(run, steps=2, checkpoint_every=2), progress=False)
+    out = tmp_path / "offline.json"
+    offline_main(["--checkpoints", str(run / "policy.safetensors"), "--data", str(data), "--windows", "32",
+                  "--json", str(out)])
+    result = json.loads(out.read_text())
+    metrics = result["checkpoints"][str(run / "policy.safetensors")]
+    assert 0 < metrics["val_mae"] < 2 and 0 <= metrics["val_within_2"] <= 1
+    assert result["median_action_mae"] > 0 and result["command"].startswith("python -m tsmask_lite.offline_metrics")
+    with pytest.raises(SystemExit):                              # every episode of data/sample would be held out
+        offline_main(["--checkpoints", str(run / "policy.safetensors"), "--data", "data/sample"])

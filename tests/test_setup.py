@@ -160,6 +160,7 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.baselines": {"tsmask_lite.losses", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
     "tsmask_lite.layout_check": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.model", "tsmask_lite.policy"},
     "tsmask_lite.probe": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.train"},
+    "tsmask_lite.offline_metrics": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.policy", "tsmask_lite.train"},
     "tsmask_lite.bench": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.policy", "tsmask_lite.timing"},
     "tsmask_lite.hf_backbone": {"tsmask_lite.vlm"},
     "tsmask_lite.toy_task": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
