@@ -155,6 +155,20 @@ def test_mean_interval_over_seeds():
     assert mean_interval([0.4])["interval"] is None
 
 
+def test_paired_differences_subtract_the_first_variant_seed_by_seed():
+    from tsmask_lite.ablations import paired_differences
+
+    table = {"runs": {"a": [{"seed": 0, "val_mae": 0.30}, {"seed": 1, "val_mae": 0.20}, {"seed": 2, "val_mae": 0.25}],
+                      "b": [{"seed": 2, "val_mae": 0.27}, {"seed": 0, "val_mae": 0.318}, {"seed": 1, "val_mae": 0.222}]}}
+    paired = paired_differences(table)["b"]
+    assert paired["minus"] == "a" and paired["differences"] == pytest.approx([0.018, 0.022, 0.02])
+    low, high = paired["interval"]
+    assert paired["mean"] == pytest.approx(0.02) and 0 < low < 0.02 < high      # all three positive, resolved
+    table["runs"]["b"].pop()
+    with pytest.raises(ValueError, match="seeds"):
+        paired_differences(table)
+
+
 def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
     from tsmask_lite.ablations import run_table
 
@@ -162,6 +176,7 @@ def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
     results = run_table("unroll", base, seeds=[0], runs=tmp_path / "runs")
     assert set(results["variants"]) == {"lambda_0", "lambda_0.5", "lambda_1"}
     assert 0 <= results["variants"]["lambda_1"]["val_token_acc"]["mean"] <= 1
+    assert set(results["paired"]) == {"lambda_0.5", "lambda_1"} and results["paired"]["lambda_1"]["minus"] == "lambda_0"
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [
         "2d_lam0.5_aligned_seed0", "2d_lam0_aligned_seed0", "2d_lam1_aligned_seed0"]
     again = run_table("masks", base, seeds=[0], runs=tmp_path / "runs")     # its 2D run is reused, not retrained

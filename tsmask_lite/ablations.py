@@ -7,7 +7,9 @@ reduced budget (``--steps``, ``--batch-size``) for every ``--seeds`` value into
 ``--runs DIR/<run_name>`` (a killed run resumes; runs shared by two tables are trained once), then scored on the held-out
 demonstration episodes (greedy ReMask: action MAE, exact tokens, tokens within 2 bins) and, with
 ``--episodes-per-task N``, by success in the environment. The JSON holds every run and, per
-variant, the mean and a 95% t-interval over seeds.
+variant, the mean and a 95% t-interval over seeds, and (``paired``) each variant's per-seed difference
+from the table's first variant with its 95% t-interval: runs with one seed share their data order,
+initial weights and held-out windows, so the paired difference is the sharper comparison.
 """
 
 from __future__ import annotations
@@ -41,6 +43,21 @@ def mean_interval(values: list[float]) -> dict:
         return {"mean": mean, "interval": None, "n": len(values)}
     half = _T975[min(len(values) - 2, len(_T975) - 1)] * float(np.std(values, ddof=1)) / math.sqrt(len(values))
     return {"mean": mean, "interval": [mean - half, mean + half], "n": len(values)}
+
+
+def paired_differences(table: dict, metric: str = "val_mae") -> dict:
+    """Per variant after the first: ``metric`` minus the first variant's, seed by seed, and the mean
+    and 95% t-interval of those differences (seeds missing from either variant are an error)."""
+    variants = list(table["runs"])
+    reference = {row["seed"]: row[metric] for row in table["runs"][variants[0]]}
+    paired = {}
+    for variant in variants[1:]:
+        rows = {row["seed"]: row[metric] for row in table["runs"][variant]}
+        if set(rows) != set(reference):
+            raise ValueError(f"variant {variant!r} has seeds {sorted(rows)}, {variants[0]!r} has {sorted(reference)}")
+        differences = [rows[seed] - reference[seed] for seed in sorted(reference)]
+        paired[variant] = {"minus": variants[0], "differences": differences, **mean_interval(differences)}
+    return paired
 
 
 def run_name(config: TrainConfig) -> str:
@@ -80,6 +97,7 @@ def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episo
         if episodes_per_task:
             for suite in rows[0]["suites"]:
                 results["variants"][variant][suite] = mean_interval([r["suites"][suite] for r in rows])
+    results["paired"] = paired_differences(results)
     return results
 
 

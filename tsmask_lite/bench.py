@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 from pathlib import Path
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--repeats must be positive")
     policy, _ = TSMaskPolicy.load(args.checkpoint)
     result = run_bench(policy, args.repeats)
-    result["checkpoint"] = str(args.checkpoint)
+    result["checkpoint"] = os.path.relpath(args.checkpoint)        # no machine-specific prefix in the JSON
     result["command"] = "python -m tsmask_lite.bench " + " ".join(sys.argv[1:] if argv is None else argv)
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=1))
     if args.json:
