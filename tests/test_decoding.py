@@ -45,8 +45,10 @@ def test_decoding_invariants(rule, greedy):
                                     generator=torch.Generator().manual_seed(0), return_history=True)
     assert tokens.shape == (5, T, D) and tokens.dtype == torch.long
     assert (tokens < V).all(), "no [MASK] left"
-    assert len(history) == len(calls) == 6
     counts = remask_counts(T * D, 6, rule)
+    changed = [after < before for before, after in zip([T * D, *counts], counts)]     # this iteration kept something
+    assert len(history) == 6 and len(calls) == 1 + sum(changed[:-1]), "a grid left unchanged is not predicted again"
+    assert all(not torch.equal(a[0], b[0]) for a, b in zip(calls, calls[1:]))
     previous_mask = torch.ones(5, T, D, dtype=torch.bool)
     previous_tokens = torch.full((5, T, D), V)
     for step, count in zip(history, counts):
@@ -61,8 +63,28 @@ def test_decoding_invariants(rule, greedy):
             if step.mask[b].any() and newly_kept[b].any():
                 assert step.confidence[b][step.mask[b]].max() <= step.confidence[b][newly_kept[b]].min()
         assert (step.tokens[step.mask] == V).all()
+        assert torch.equal(step.argmax, predict(torch.where(step.filled, V, step.tokens), step.filled).argmax(-1))
         previous_mask, previous_tokens = step.mask, step.tokens
     assert torch.equal(history[-1].tokens, tokens)
+
+
+def test_an_iteration_that_keeps_nothing_reuses_the_logits_with_the_same_result():
+    # the paper's count on 12 tokens at I = 6: ceil(cos(pi/12) * 12) = 12, so iteration 1 keeps nothing
+    assert remask_counts(T * D, 6)[0] == T * D
+    predict, calls = random_predict()
+    reused = remask_decode(predict, 3, T, D, 6, mask_id=V, generator=torch.Generator().manual_seed(4))
+    assert len(calls) == 5 and torch.equal(calls[0][0], calls[0][0].new_full((3, T, D), V))
+    # the same sampled tokens as a decoder that calls predict at every iteration (a copy of the loop without reuse)
+    from tsmask_lite.decoding import _choose
+    g, tokens, mask = torch.Generator().manual_seed(4), torch.full((3, T, D), V), torch.ones(3, T, D, dtype=torch.bool)
+    for still_masked in remask_counts(T * D, 6):
+        choice, confidence = _choose(predict(tokens, mask), 1.0, False, g)
+        tokens = torch.where(mask, choice, tokens)
+        ranked = torch.where(mask, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
+        order = ranked.argsort(dim=1, stable=True).argsort(dim=1, stable=True)
+        mask = (order < still_masked).view(3, T, D) & mask
+        tokens = torch.where(mask, V, tokens)
+    assert torch.equal(tokens, reused)
 
 
 def test_greedy_is_argmax_and_sampling_is_seeded():

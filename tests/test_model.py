@@ -128,7 +128,9 @@ def test_backbone_runs_once_per_chunk_when_cached():
         model.decode(tiny_batch(words), num_iters=6, cached=True)
         assert len(calls) == 1
         model.decode(tiny_batch(words), num_iters=6, cached=False)
-    assert len(calls) == 1 + 6
+    # every iteration recomputes the backbone, except the second: the first keeps nothing of 12 tokens
+    # (remask_counts(12, 6)[0] == 12), so the grid is unchanged and its logits are reused
+    assert len(calls) == 1 + 5
 
 
 def test_loss_trains_everything_including_the_gate():

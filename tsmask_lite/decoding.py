@@ -13,6 +13,12 @@ are never masked again. :math:`\gamma(1) = 0`, so the grid is fully determined a
 ``rule="maskgit"`` uses MaskGIT's rule instead for comparison: after iteration i,
 :math:`\lfloor \gamma(i/I) N \rfloor` tokens stay masked, counted from the initial number N and
 clipped so that each iteration fixes at least one new token.
+
+An iteration whose count keeps nothing (:math:`m_i = |\Omega_i|`; with the paper's rule the first
+iteration on a 32-token grid at I = 8, since :math:`\lceil 0.98 \cdot 32 \rceil = 32`) leaves the grid
+as it was, so the next iteration's logits are the same: they are reused, not recomputed (``predict``
+must be a deterministic function of the grid, as an eval-mode model is). Tokens are still drawn
+afresh from them, so the result and the random stream are those of calling ``predict`` every time.
 """
 
 from __future__ import annotations
@@ -60,6 +66,7 @@ class DecodeStep:
     mask: torch.Tensor          # (B, T, D) bool: masked after this iteration (the re-masked part of Omega_i)
     tokens: torch.Tensor        # (B, T, D) int64: the grid after this iteration ([MASK] where masked)
     confidence: torch.Tensor    # (B, T, D) float: probability of the chosen token where filled, else 0
+    argmax: torch.Tensor        # (B, T, D) int64: the model's most likely token at every position this iteration
 
 
 def _choose(logits: torch.Tensor, temperature: float, greedy: bool,
@@ -75,6 +82,20 @@ def _choose(logits: torch.Tensor, temperature: float, greedy: bool,
     return choice, confidence
 
 
+def _checked(logits: torch.Tensor, mask: torch.Tensor, batch: int, T: int, D: int, mask_id: int) -> torch.Tensor:
+    """``logits`` if they are (batch, T, D, V) with V <= mask_id and finite at masked positions."""
+    if logits.dim() != 4 or logits.shape[:3] != (batch, T, D):
+        raise ValueError(f"predict must return logits (batch, T, D, V) = ({batch}, {T}, {D}, V), "
+                         f"got {tuple(logits.shape)}")
+    if logits.shape[-1] > mask_id:
+        raise ValueError(f"predict returned {logits.shape[-1]} logits per token, but ids >= mask_id {mask_id} "
+                         f"are reserved for [MASK]")
+    # one reduction in the usual case; the position-wise check only when something is not finite
+    if not torch.isfinite(logits.sum()) and (mask & ~torch.isfinite(logits).all(dim=-1)).any():
+        raise ValueError("predict returned NaN or inf logits at masked positions")
+    return logits
+
+
 def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], batch: int, T: int, D: int,
                   num_iters: int, mask_id: int = 256, temperature: float = 1.0, greedy: bool = False,
                   rule: str = "remask", generator: torch.Generator | None = None, return_history: bool = False,
@@ -82,26 +103,19 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     """Decode a (batch, T, D) token grid in ``num_iters`` parallel passes of ``predict(tokens, mask)``.
 
     ``predict`` gets the current grid (``mask_id`` at masked positions) and the bool mask and returns
-    logits (batch, T, D, V). Returns the int64 tokens; with ``return_history=True`` returns
-    ``(tokens, history)``, one ``DecodeStep`` per iteration.
+    logits (batch, T, D, V); it is not called again for a grid that an iteration left unchanged.
+    Returns the int64 tokens; with ``return_history=True`` returns ``(tokens, history)``, one
+    ``DecodeStep`` per iteration.
     """
     if temperature <= 0 or not math.isfinite(temperature):
         raise ValueError(f"temperature must be a positive number, got {temperature}")
     counts = remask_counts(T * D, num_iters, rule)
     tokens = torch.full((batch, T, D), mask_id, dtype=torch.long, device=device)
     mask = torch.ones(batch, T, D, dtype=torch.bool, device=device)
-    history = []
+    history, masked, kept_nothing = [], T * D, False
     for still_masked in counts:
-        logits = predict(tokens, mask)
-        if logits.dim() != 4 or logits.shape[:3] != (batch, T, D):
-            raise ValueError(f"predict must return logits (batch, T, D, V) = ({batch}, {T}, {D}, V), "
-                             f"got {tuple(logits.shape)}")
-        if logits.shape[-1] > mask_id:
-            raise ValueError(f"predict returned {logits.shape[-1]} logits per token, but ids >= mask_id {mask_id} "
-                             f"are reserved for [MASK]")
-        # one reduction in the usual case; the position-wise check only when something is not finite
-        if not torch.isfinite(logits.sum()) and (mask & ~torch.isfinite(logits).all(dim=-1)).any():
-            raise ValueError("predict returned NaN or inf logits at masked positions")
+        if not kept_nothing:          # an iteration that kept nothing left the grid, so its logits, as they were
+            logits = _checked(predict(tokens, mask), mask, batch, T, D, mask_id)
         choice, confidence = _choose(logits, temperature, greedy, generator)
         filled = mask
         tokens = torch.where(filled, choice, tokens)
@@ -111,6 +125,7 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         order = ranked.argsort(dim=1, stable=True).argsort(dim=1, stable=True)
         mask = (order < still_masked).view(batch, T, D) & filled
         tokens = torch.where(mask, torch.full_like(tokens, mask_id), tokens)
+        kept_nothing, masked = still_masked == masked, still_masked
         if return_history:
-            history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence))
+            history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence, logits.argmax(dim=-1)))
     return (tokens, history) if return_history else tokens
