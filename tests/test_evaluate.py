@@ -69,8 +69,9 @@ def test_evaluate_command_writes_results_rollouts_and_videos(tmp_path):
     json_path = tmp_path / "eval.json"
     main(["--checkpoint", str(out / "policy.safetensors"), "--episodes-per-task", "2", "--seed", "3",
           "--tasks", "object/red_cube_in_bin", "--json", str(json_path), "--rollouts", str(tmp_path / "roll"),
-          "--videos", str(tmp_path / "vid"), "--parallel", "2"])
+          "--videos", str(tmp_path / "vid"), "--parallel", "2", "--temperature", "1.5"])
     result = json.loads(json_path.read_text())
+    assert result["decoding"]["temperature"] == 1.5 and result["decoding"]["greedy"] is False
     assert {"average_success", "episodes", "suites", "tasks", "intervals", "command"} <= set(result)
     assert result["episodes"] == 2 and set(result["tasks"]) == {"object/red_cube_in_bin"}
     assert 0 <= result["average_success"] <= 1
@@ -87,6 +88,16 @@ def test_evaluate_command_writes_results_rollouts_and_videos(tmp_path):
 def test_unknown_task_is_an_error_listing_valid_ones(tmp_path):
     with pytest.raises(SystemExit):
         main(["--checkpoint", "x.safetensors", "--tasks", "spatial/nope"])
+
+
+def test_missing_or_corrupt_checkpoint_is_a_usage_error_naming_it(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", str(tmp_path / "none.safetensors"), "--tasks", "object/red_cube_in_bin"])
+    assert "none.safetensors does not exist" in capsys.readouterr().err
+    (tmp_path / "bad.safetensors").write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", str(tmp_path / "bad.safetensors"), "--tasks", "object/red_cube_in_bin"])
+    assert "bad.safetensors is corrupt" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "nan"])

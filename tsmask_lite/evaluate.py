@@ -209,13 +209,17 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
              parallel: int = 8, workers: int = 1, rollouts: Path | None = None, videos: Path | None = None,
              decoding: dict | None = None, progress: bool = True) -> dict:
     """Evaluate the policy in ``checkpoint`` on ``tasks``; returns the summary (see ``summarise``)
-    plus per-episode outcomes, mean steps and wall time. ``rollouts``/``videos`` save every
+    plus the decoding settings used (the checkpoint's, overridden by ``decoding``), failed seeds,
+    mean steps and wall time. ``rollouts``/``videos`` save every
     episode's recording and an MP4 of the first episode of each task."""
     all_tasks = list_tasks()
     unknown = [t for t in tasks if t not in all_tasks]
     if unknown:
         raise ValueError(f"unknown task(s) {unknown}; valid tasks: {', '.join(all_tasks)}")
     record = rollouts is not None or videos is not None
+    policy, _ = TSMaskPolicy.load(checkpoint, **(decoding or {}))       # a bad file fails here, before any worker
+    settings = {"num_iters": policy.num_iters, "execute": policy.execute, "greedy": policy.greedy,
+                "temperature": policy.temperature}
     threads = max(1, torch.get_num_threads() // workers)
     jobs = [(str(checkpoint), task, [evaluation_seed(seed, all_tasks.index(task), e) for e in range(episodes_per_task)],
              parallel, record, dict(decoding or {}), threads) for task in tasks]
@@ -244,7 +248,7 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
     bar.close()
     outcomes = {t: [ep["success"] for ep in results[t]] for t in tasks}
     summary = summarise(outcomes)
-    summary.update(seed=seed, episodes_per_task=episodes_per_task, checkpoint=str(checkpoint),
+    summary.update(seed=seed, episodes_per_task=episodes_per_task, checkpoint=str(checkpoint), decoding=settings,
                    mean_steps={t: float(np.mean([ep["steps"] for ep in results[t]])) for t in tasks},
                    failed_seeds={t: [ep["seed"] for ep in results[t] if not ep["success"]] for t in tasks},
                    wall_s=round(time.perf_counter() - start, 1))
@@ -285,7 +289,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         summary = evaluate(args.checkpoint, tasks, args.episodes_per_task, args.seed, args.parallel, args.workers,
                            args.rollouts, args.videos, decoding)
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError) as exc:
         parser.error(str(exc))
     summary["command"] = "python -m tsmask_lite.evaluate " + " ".join(sys.argv[1:] if argv is None else argv)
     for name, rate in summary["tasks"].items():
