@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from tsmask_lite.decoding import remask_counts, remask_decode, remask_gamma
+from tsmask_lite.decoding import remask_counts, remask_decode, remask_gamma, remask_passes
 
 T, D, V = 4, 3, 256
 
@@ -48,6 +48,7 @@ def test_decoding_invariants(rule, greedy):
     counts = remask_counts(T * D, 6, rule)
     changed = [after < before for before, after in zip([T * D, *counts], counts)]     # this iteration kept something
     assert len(history) == 6 and len(calls) == 1 + sum(changed[:-1]), "a grid left unchanged is not predicted again"
+    assert len(calls) == remask_passes(T * D, 6, rule)
     assert all(not torch.equal(a[0], b[0]) for a, b in zip(calls, calls[1:]))
     previous_mask = torch.ones(5, T, D, dtype=torch.bool)
     previous_tokens = torch.full((5, T, D), V)
@@ -71,6 +72,7 @@ def test_decoding_invariants(rule, greedy):
 def test_an_iteration_that_keeps_nothing_reuses_the_logits_with_the_same_result():
     # the paper's count on 12 tokens at I = 6: ceil(cos(pi/12) * 12) = 12, so iteration 1 keeps nothing
     assert remask_counts(T * D, 6)[0] == T * D
+    assert remask_passes(32, 8) == 7 and remask_passes(32, 1) == 1 and remask_passes(56, 8) == 8
     predict, calls = random_predict()
     reused = remask_decode(predict, 3, T, D, 6, mask_id=V, generator=torch.Generator().manual_seed(4))
     assert len(calls) == 5 and torch.equal(calls[0][0], calls[0][0].new_full((3, T, D), V))

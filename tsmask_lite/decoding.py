@@ -58,6 +58,13 @@ def remask_counts(num_tokens: int, num_iters: int, rule: str = "remask") -> list
     return counts
 
 
+def remask_passes(num_tokens: int, num_iters: int, rule: str = "remask") -> int:
+    """How many times ``remask_decode`` calls ``predict``: once, plus once after every iteration that
+    kept a token (an iteration that keeps nothing leaves the grid and its logits as they were)."""
+    before = [num_tokens, *remask_counts(num_tokens, num_iters, rule)]
+    return 1 + sum(after < masked for masked, after in zip(before[:-2], before[1:-1]))
+
+
 @dataclass
 class DecodeStep:
     """One ReMask iteration: what was filled, what is masked again, tokens and confidences after it."""
