@@ -10,7 +10,9 @@ and on all threads; also ReMask time against I, training steps per second of the
 the process's peak memory, and ``realtime_factor``: compute time per second of robot time when
 ``execute`` of the T actions run per chunk at the environment's control rate (rendering not counted).
 Latency does not depend on the weights: the TS-Mask model is the shipped policy when it exists,
-the two baseline heads are freshly initialised at the same width and depth.
+the two baseline heads are freshly initialised at the same width and depth. ReMask decodes as the
+policy does (its header: sampled tokens for the shipped one); the autoregressive head decodes greedily,
+its better setting in the evaluation (and the cheaper one, so the speed-up is not flattered).
 """
 
 from __future__ import annotations
@@ -56,9 +58,12 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     obs = observation(policy)
     I = policy.num_iters
 
+    noise = torch.Generator().manual_seed(0)
+
     @torch.inference_mode()
-    def remask(cached: bool = True, num_iters: int = I) -> torch.Tensor:
-        return model.decode(obs, num_iters=num_iters, cached=cached, greedy=True)
+    def remask(cached: bool = True, num_iters: int = I) -> torch.Tensor:     # as the policy decodes (its header)
+        return model.decode(obs, num_iters=num_iters, cached=cached, greedy=policy.greedy,
+                            temperature=policy.temperature, generator=noise)
 
     @torch.inference_mode()
     def autoregressive() -> torch.Tensor:
