@@ -58,11 +58,17 @@ def remask_counts(num_tokens: int, num_iters: int, rule: str = "remask") -> list
     return counts
 
 
+def _new_grid(num_tokens: int, counts: list[int]) -> list[bool]:
+    """Per iteration, whether its input grid differs from the previous iteration's: always for the
+    first, afterwards only if the previous iteration kept a token (kept tokens are never re-masked)."""
+    before = [num_tokens, *counts]
+    return [True] + [after < masked for masked, after in zip(before[:-2], before[1:-1])]
+
+
 def remask_passes(num_tokens: int, num_iters: int, rule: str = "remask") -> int:
-    """How many times ``remask_decode`` calls ``predict``: once, plus once after every iteration that
-    kept a token (an iteration that keeps nothing leaves the grid and its logits as they were)."""
-    before = [num_tokens, *remask_counts(num_tokens, num_iters, rule)]
-    return 1 + sum(after < masked for masked, after in zip(before[:-2], before[1:-1]))
+    """How many times ``remask_decode`` calls ``predict``: once per iteration whose grid is new (an
+    iteration that keeps nothing leaves the grid and its logits as they were)."""
+    return sum(_new_grid(num_tokens, remask_counts(num_tokens, num_iters, rule)))
 
 
 @dataclass
@@ -119,9 +125,9 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     counts = remask_counts(T * D, num_iters, rule)
     tokens = torch.full((batch, T, D), mask_id, dtype=torch.long, device=device)
     mask = torch.ones(batch, T, D, dtype=torch.bool, device=device)
-    history, masked, kept_nothing = [], T * D, False
-    for still_masked in counts:
-        if not kept_nothing:          # an iteration that kept nothing left the grid, so its logits, as they were
+    history = []
+    for still_masked, new_grid in zip(counts, _new_grid(T * D, counts)):
+        if new_grid:                  # an iteration that kept nothing left the grid, so its logits, as they were
             logits = _checked(predict(tokens, mask), mask, batch, T, D, mask_id)
         choice, confidence = _choose(logits, temperature, greedy, generator)
         filled = mask
@@ -132,7 +138,6 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         order = ranked.argsort(dim=1, stable=True).argsort(dim=1, stable=True)
         mask = (order < still_masked).view(batch, T, D) & filled
         tokens = torch.where(mask, torch.full_like(tokens, mask_id), tokens)
-        kept_nothing, masked = still_masked == masked, still_masked
         if return_history:
             history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence, logits.argmax(dim=-1)))
     return (tokens, history) if return_history else tokens
