@@ -96,3 +96,12 @@ def test_batch_equals_items_and_select_filters_episodes():
         DemonstrationDataset("data/sample", select=lambda e: False)
     with pytest.raises(IndexError):
         ds.batch([len(ds)])
+
+
+def test_episode_images_are_views_of_the_frames():
+    ds = DemonstrationDataset("data/sample", T=8)
+    last = ds.episodes[-1]
+    for key in ("front", "wrist", "proprio"):
+        assert np.shares_memory(last[key], ds.frames[key]), f"{key} is held twice in memory"
+        raw = load_episode(ds.root / ds.entries[-1]["file"])[key]
+        assert np.array_equal(last[key], raw), f"{key} of the last episode is not its own frames"

@@ -81,6 +81,8 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         self.start = np.repeat(np.cumsum(lengths) - lengths, lengths)      # first frame of each frame's episode
         self.end = self.start + lengths[self.episode_of]                     # one past its last frame
         self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in ("front", "wrist", "proprio")}
+        for ep, first, n in zip(self.episodes, np.cumsum(lengths) - lengths, lengths):
+            ep.update({k: v[first:first + n] for k, v in self.frames.items()})   # views: one copy of the images in memory
         self.actions = self.normalizer.normalize(
             np.concatenate([ep["actions"] for ep in self.episodes]).astype(np.float32)).astype(np.float32)
         ids, pad = self.words.encode([str(ep["instruction"]) for ep in self.episodes])
