@@ -78,10 +78,11 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         self.episodes = [load_episode(self.root / e["file"]) for e in self.entries]
         lengths = np.array([len(ep["actions"]) for ep in self.episodes])
         self.episode_of = np.repeat(np.arange(len(lengths)), lengths)
-        self.start = np.repeat(np.cumsum(lengths) - lengths, lengths)      # first frame of each frame's episode
+        firsts = np.cumsum(lengths) - lengths                                # first frame of each episode
+        self.start = np.repeat(firsts, lengths)                              # first frame of each frame's episode
         self.end = self.start + lengths[self.episode_of]                     # one past its last frame
         self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in ("front", "wrist", "proprio")}
-        for ep, first, n in zip(self.episodes, np.cumsum(lengths) - lengths, lengths):
+        for ep, first, n in zip(self.episodes, firsts, lengths):
             ep.update({k: v[first:first + n] for k, v in self.frames.items()})   # views: one copy of the images in memory
         self.actions = self.normalizer.normalize(
             np.concatenate([ep["actions"] for ep in self.episodes]).astype(np.float32)).astype(np.float32)
