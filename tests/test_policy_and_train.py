@@ -191,6 +191,30 @@ def test_tasks_field_restricts_training_to_those_tasks(tmp_path):
     assert val_set is None
 
 
+def test_task_weights_draw_windows_in_proportion_and_reject_bad_entries(tmp_path):
+    from tsmask_lite.train import WindowSampler, parse_task_weights, split_datasets
+
+    train_set, _ = split_datasets(tiny_config(tmp_path))
+    tasks = np.array([str(train_set.episodes[e]["task"]) for e in train_set.episode_of])
+    heavy = tasks[0]
+    share = float(np.mean(tasks == heavy))
+    generator = torch.Generator().manual_seed(0)
+    drawn = tasks[WindowSampler(train_set, f"{heavy}=4")(20000, generator).numpy()]
+    expected = 4 * share / (4 * share + 1 - share)
+    assert abs(np.mean(drawn == heavy) - expected) < 0.02 and abs(share - expected) > 0.1
+    # no weights: the uniform draw the loop made before the option existed
+    uniform = WindowSampler(train_set, "")(64, torch.Generator().manual_seed(3))
+    assert torch.equal(uniform, torch.randint(len(train_set), (64,), generator=torch.Generator().manual_seed(3)))
+    assert parse_task_weights(" a/b=2 , c/d=0.5") == {"a/b": 2.0, "c/d": 0.5}
+    for bad in ("a/b", "a/b=0", "a/b=-1", "=2", "a/b=nan", "a/b=x"):
+        with pytest.raises(ValueError, match="task_weights entry"):
+            parse_task_weights(bad)
+    with pytest.raises(ValueError, match="does not hold"):
+        WindowSampler(train_set, "goal/no_such_task=2")
+    with pytest.raises(ValueError, match="task_weights entry"):
+        tiny_config(tmp_path, task_weights="x=0").validate()
+
+
 def test_torchrun_two_processes_stay_in_sync(tmp_path):
     import os
     import subprocess

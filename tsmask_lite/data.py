@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import zipfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +110,19 @@ class DemonstrationDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.batch([item]).items()}
+
+    def window_weights(self, task_weights: Mapping[str, float]) -> np.ndarray:
+        """Sampling weight of every window: its task's weight in ``task_weights`` (1 for a task not
+        named there); a name that is not one of this dataset's tasks is an error."""
+        tasks = [e["task"] for e in self.entries]
+        unknown = sorted(set(task_weights) - set(tasks))
+        if unknown:
+            raise ValueError(f"task_weights names tasks this dataset does not hold: {unknown}")
+        bad = {k: w for k, w in task_weights.items() if not (np.isfinite(w) and w > 0)}
+        if bad:
+            raise ValueError(f"task weights must be positive numbers, got {bad}")
+        per_episode = np.array([task_weights.get(t, 1.0) for t in tasks], dtype=np.float64)
+        return per_episode[self.episode_of]
 
     def proprio_statistics(self, floor: float = 1e-3) -> tuple[list[float], list[float]]:
         """Per-dimension mean and standard deviation (at least ``floor``) of the proprioception,

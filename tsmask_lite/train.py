@@ -86,6 +86,7 @@ class TrainConfig:
     num_iters: int = 8                # ReMask iterations at validation and in the saved policy
     execute: int = 4                  # actions executed per predicted chunk
     tasks: str = ""                   # comma-separated task names to train on (empty: every task)
+    task_weights: str = ""            # "task=w,...": sample that task's windows w times as often (others 1)
     val_episodes_per_task: int = 2    # the first N episodes of each task are held out
     val_windows: int = 512
     log_every: int = 50
@@ -105,8 +106,42 @@ class TrainConfig:
             raise ValueError("need lam >= 0, lr > 0, bin_sigma >= 0 and 1 <= execute <= T")
         if self.head not in ("tsmask", *HEADS):
             raise ValueError(f"head must be tsmask, {' or '.join(HEADS)}, got {self.head!r}")
+        parse_task_weights(self.task_weights)
         if self.head != "tsmask" and (self.aux_weight > 0 or self.aq_summary):
             raise ValueError(f"aux_weight and aq_summary belong to the TS-Mask expert, not the {self.head} head")
+
+
+def parse_task_weights(text: str) -> dict[str, float]:
+    """``"goal/blue_on_red=2,long/x=1.5"`` as ``{task: weight}``; a malformed entry is an error naming it."""
+    weights = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, value = item.partition("=")
+        try:
+            weight = float(value)
+        except ValueError:
+            weight = float("nan")
+        if not sep or not name or not math.isfinite(weight) or weight <= 0:
+            raise ValueError(f"task_weights entry {item!r} is not task=positive-number")
+        weights[name] = weight
+    return weights
+
+
+class WindowSampler:
+    """Draws the training windows of each step: uniformly, or in proportion to
+    ``DemonstrationDataset.window_weights`` when ``task_weights`` names some tasks (a course-scale
+    addition: the paper samples its data as it comes). Uniform sampling draws exactly what it did
+    before the option existed, so older runs resume and reproduce."""
+
+    def __init__(self, dataset: DemonstrationDataset, task_weights: str) -> None:
+        weights = parse_task_weights(task_weights)
+        self.size = len(dataset)
+        self.cumulative = torch.from_numpy(np.cumsum(dataset.window_weights(weights))) if weights else None
+
+    def __call__(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        if self.cumulative is None:
+            return torch.randint(self.size, (n,), generator=generator)
+        u = torch.rand(n, generator=generator, dtype=torch.float64) * self.cumulative[-1]
+        return torch.searchsorted(self.cumulative, u, right=True).clamp_(max=self.size - 1)
 
 
 def learning_rate(config: TrainConfig, step: int) -> float:
@@ -299,6 +334,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
     rank, world, device = _init_distributed()
     train_set, val_set = split_datasets(config)
     policy = make_policy(config, train_set)
+    sampler = WindowSampler(train_set, config.task_weights)
     model = policy.model.to(device)
     runner = _LossModule(model, config)
     if world > 1:
@@ -329,7 +365,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
         lr = learning_rate(config, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        idx = torch.randint(len(train_set), (config.batch_size * world,), generator=generator)
+        idx = sampler(config.batch_size * world, generator)
         batch = train_set.batch(idx[rank * config.batch_size:(rank + 1) * config.batch_size].numpy())
         for cam in CAMERAS:
             batch[cam] = random_shift(batch[cam], config.augment_shift, local)
