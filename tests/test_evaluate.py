@@ -83,6 +83,15 @@ def test_evaluate_command_writes_results_rollouts_and_videos(tmp_path):
     assert str(episode["task"]) == "object/red_cube_in_bin"
     assert episode["predicted_path"].shape == (len(episode["actions"]), 9, 3)
     assert (tmp_path / "vid" / "object__red_cube_in_bin__0000.mp4").stat().st_size > 1000
+    # every failure is diagnosed as it happened, and a replay of its recording says the same
+    from tsmask_lite.evaluate import describe, diagnose
+    failures = result["failures"]["object/red_cube_in_bin"]
+    assert failures, "a 2-step policy should fail"
+    assert [f["seed"] for f in failures] == result["failed_seeds"]["object/red_cube_in_bin"]
+    replayed = {int(ep["seed"]): diagnose(str(ep["task"]), int(ep["seed"]), ep["qpos"]) for ep in episodes}
+    for failure in failures:
+        assert {k: failure[k] for k in ("stages", "other_cubes_moved")} == replayed[failure["seed"]]
+        assert failure["what"] == describe(replayed[failure["seed"]])
 
 
 def test_unknown_task_is_an_error_listing_valid_ones(tmp_path):

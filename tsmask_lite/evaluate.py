@@ -58,18 +58,21 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
                  record: bool = False, generator: torch.Generator | None = None) -> list[dict]:
     """Run the policy on ``task`` at each layout seed, ``parallel`` environments at a time.
 
-    Each result: ``success``, ``steps``, ``seed`` and, with ``record``, the episode arrays in the
-    format of ``tsmask_lite.data`` (images, proprio, actions, qpos, ...) plus ``predicted_path``
-    (n, T + 1, 3), the end-effector path of the chunk in force at each step.
+    Each result: ``success``, ``steps``, ``seed``, ``diagnosis`` (``StageTracker.report`` at the end)
+    and, with ``record``, the episode arrays in the format of ``tsmask_lite.data`` (images, proprio,
+    actions, qpos, ...) plus ``predicted_path`` (n, T + 1, 3), the end-effector path of the chunk in
+    force at each step.
     """
     envs = [make(task, seed=int(s)) for s in seeds[:max(1, min(parallel, len(seeds)))]]
     results = []
     for start in range(0, len(seeds), len(envs)):
         wave = list(seeds[start:start + len(envs)])
         timesteps, logs = [], []
+        trackers = []
         for env, seed in zip(envs, wave):
             env.random_state.seed(int(seed))
             timesteps.append(env.reset())
+            trackers.append(StageTracker(env))
             logs.append({k: [] for k in ("front", "wrist", "proprio", "actions", "qpos", "predicted_path")})
         controller = ChunkController(policy, len(wave), generator)
         instructions = [env.task.instruction for env in envs[:len(wave)]]
@@ -88,10 +91,12 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
                     log["qpos"].append(env.physics.data.qpos.copy())
                     log["predicted_path"].append(chunk_path(observations[i]["proprio"][:3], controller.chunks[i]))
                 timesteps[i] = env.step(actions[i])
+                trackers[i].update()
                 steps[i] += 1
                 done[i] = timesteps[i].last()
         for i, (env, seed) in enumerate(zip(envs, wave)):
-            result = {"success": bool(env.task.success(env.physics)), "steps": steps[i], "seed": int(seed)}
+            result = {"success": bool(env.task.success(env.physics)), "steps": steps[i], "seed": int(seed),
+                      "diagnosis": trackers[i].report()}
             if record:
                 result.update({k: np.stack(v) for k, v in logs[i].items()})
                 result.update(instruction=np.array(env.task.instruction), task=np.array(task),
@@ -122,33 +127,56 @@ def save_video(path: str | Path, frames: np.ndarray, fps: float = 20.0) -> Path:
     return path
 
 
+class StageTracker:
+    """Follows the cubes through an episode for ``diagnose``: where each started and the highest it got."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+        self.start = self._positions()
+        self.highest = {k: v[2] for k, v in self.start.items()}
+
+    def _positions(self) -> dict[str, np.ndarray]:
+        return {key: self.env.task.cube_position(self.env.physics, key) for key in self.env.task.named}
+
+    def update(self) -> None:
+        """Record the cubes' heights now (call after every step)."""
+        for key, position in self._positions().items():
+            self.highest[key] = max(self.highest[key], position[2])
+
+    def report(self) -> dict:
+        """Per stage, from the state now: done, how far its cube is from its goal, whether it was ever
+        lifted (2 cm above its start); and which cubes no stage names moved more than 2 cm."""
+        task, physics = self.env.task, self.env.physics
+        end, stages = self._positions(), []
+        for k, stage in enumerate(task.spec.stages):
+            goal = task.place_position(physics, stage.place)
+            stages.append({"stage": k + 1, "pick": stage.pick, "place": stage.place,
+                           "done": bool(task.stage_done(physics, stage)),
+                           "distance_to_goal_m": round(float(np.linalg.norm(end[stage.pick][:2] - goal[:2])), 3),
+                           "ever_lifted": bool(self.highest[stage.pick] > self.start[stage.pick][2] + 0.02)})
+        targets = {stage.pick for stage in task.spec.stages} | {stage.place for stage in task.spec.stages}
+        moved = [k for k in end if k not in targets and np.linalg.norm(end[k][:2] - self.start[k][:2]) > 0.02]
+        return {"stages": stages, "other_cubes_moved": moved}
+
+
 def diagnose(task: str, seed: int, qpos: np.ndarray) -> dict:
-    """What happened in a recorded episode (``qpos`` per step): per stage, whether it is done at the end,
-    how far its cube ended from its goal, whether it was ever lifted; and which other cubes moved."""
+    """What happened in a recorded episode (``qpos`` per step), replayed: ``StageTracker.report`` at
+    its last recorded state (a recording holds the state before each action, so one step short of
+    what ``run_episodes`` reports live)."""
     env = make(task, seed=seed)
     env.random_state.seed(int(seed))
     env.reset()
-    physics, spec = env.physics, env.task.spec
 
-    def state(t: int) -> dict[str, np.ndarray]:
-        physics.data.qpos[:] = qpos[t]
-        physics.forward()
-        return {key: env.task.cube_position(physics, key) for key in env.task.named}
+    def show(t: int) -> None:
+        env.physics.data.qpos[:] = qpos[t]
+        env.physics.forward()
 
-    start, heights = state(0), []
-    for t in range(0, len(qpos), 5):
-        heights.append({k: v[2] for k, v in state(t).items()})
-    end = state(len(qpos) - 1)
-    stages = []
-    for k, stage in enumerate(spec.stages):
-        goal = env.task.place_position(physics, stage.place)
-        stages.append({"stage": k + 1, "pick": stage.pick, "place": stage.place,
-                       "done": bool(env.task.stage_done(physics, stage)),
-                       "distance_to_goal_m": round(float(np.linalg.norm(end[stage.pick][:2] - goal[:2])), 3),
-                       "ever_lifted": bool(max(h[stage.pick] for h in heights) > start[stage.pick][2] + 0.02)})
-    targets = {stage.pick for stage in spec.stages} | {stage.place for stage in spec.stages}
-    moved = [k for k in end if k not in targets and np.linalg.norm(end[k][:2] - start[k][:2]) > 0.02]
-    return {"stages": stages, "other_cubes_moved": moved}
+    show(0)
+    tracker = StageTracker(env)
+    for t in range(1, len(qpos)):
+        show(t)
+        tracker.update()
+    return tracker.report()
 
 
 def describe(diagnosis: dict) -> str:
@@ -251,6 +279,8 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
     summary.update(seed=seed, episodes_per_task=episodes_per_task, checkpoint=str(checkpoint), decoding=settings,
                    mean_steps={t: float(np.mean([ep["steps"] for ep in results[t]])) for t in tasks},
                    failed_seeds={t: [ep["seed"] for ep in results[t] if not ep["success"]] for t in tasks},
+                   failures={t: [{"seed": ep["seed"], "what": describe(ep["diagnosis"]), **ep["diagnosis"]}
+                                 for ep in results[t] if not ep["success"]] for t in tasks},
                    wall_s=round(time.perf_counter() - start, 1))
     return summary
 
