@@ -127,6 +127,11 @@ def test_diagnosis_of_a_finished_and_an_unfinished_episode():
     early = diagnose(task, seed, ep["qpos"][:3])
     assert not any(s["done"] or s["ever_lifted"] for s in early["stages"])
     assert "the red cube was never picked up" in describe(early)
+    from tsmask_lite.evaluate import failure_kind
+    assert failure_kind(early) == "stage 1 (red -> bin): never picked up"
+    assert failure_kind(done) == "every stage done"
+    lifted = {"stages": [dict(done["stages"][0]), dict(done["stages"][1], done=False)], "other_cubes_moved": []}
+    assert failure_kind(lifted) == "stage 2 (blue -> plate): lifted, left off the goal"
 
 
 def test_viewer_opens_policy_rollouts_with_their_predicted_paths(tmp_path):

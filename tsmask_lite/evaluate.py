@@ -195,6 +195,16 @@ def describe(diagnosis: dict) -> str:
     return "; ".join(parts)
 
 
+def failure_kind(diagnosis: dict) -> str:
+    """The class of a failed episode, by its first stage not done at the end: its cube never picked
+    up, or lifted and left off its goal; ``"every stage done"`` when none is left (a timing miss)."""
+    for st in diagnosis["stages"]:
+        if not st["done"]:
+            what = "never picked up" if not st["ever_lifted"] else "lifted, left off the goal"
+            return f"stage {st['stage']} ({st['pick']} -> {st['place']}): {what}"
+    return "every stage done"
+
+
 def summarise(outcomes: dict[str, list[bool]]) -> dict:
     """Rates per task, per suite and on average (over tasks), each with a 95% Wilson interval."""
     tasks = {name: float(np.mean(o)) for name, o in outcomes.items()}
