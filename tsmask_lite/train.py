@@ -331,6 +331,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
                   command: str | None) -> TSMaskPolicy:
     if config.threads:
         torch.set_num_threads(config.threads)
+    version = code_version()                  # the code that starts the run (later commits may land before it ends)
     rank, world, device = _init_distributed()
     train_set, val_set = split_datasets(config)
     policy = make_policy(config, train_set)
@@ -407,7 +408,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
         info = {"config": asdict(config), "steps": step, "wall_s": round(elapsed, 1),
                 "torch_threads": torch.get_num_threads(), "processes": world, "train_windows": len(train_set),
                 "train_episodes": len(train_set.episodes), "final": log[-1] if log else {},
-                "command": command or "python -m tsmask_lite.train", "code_version": code_version()}
+                "command": command or "python -m tsmask_lite.train", "code_version": version}
         policy.save(out / "policy.safetensors", training=info)
     if world > 1:
         dist.barrier()
