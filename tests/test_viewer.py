@@ -100,12 +100,13 @@ def test_browser_renders_the_3d_scene(episode, tmp_path):
                    f"--screenshot={shot}", viewer.url]
         # software WebGL on a loaded machine can stall, or shoot before the scene has arrived (seen in a full
         # CI run on 2026-12-16, both of two shots empty; the test alone passed): up to three shots
-        for attempt in range(3):
+        shots = 3
+        for attempt in range(shots):
             try:
                 subprocess.run([*command, f"--user-data-dir={tempfile.mkdtemp()}"], capture_output=True,
                                timeout=240, check=True)
             except subprocess.TimeoutExpired:
-                if attempt == 2:
+                if attempt == shots - 1:
                     raise
                 continue
             red_cube, green_and_blue_cubes, table, pixels = _cube_and_table_pixels(shot)
