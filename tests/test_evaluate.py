@@ -10,7 +10,8 @@ import pytest
 from tsmask_lite.collect import episode_seed
 from tsmask_lite.data import load_episode
 from tsmask_lite.envs import list_tasks
-from tsmask_lite.evaluate import chunk_path, evaluation_seed, first_episodes, main, summarise, wilson_interval
+from tsmask_lite.evaluate import (chunk_path, evaluation_seed, first_episodes, main, paired_comparison, summarise,
+                                  wilson_interval)
 from tsmask_lite.train import train
 
 from test_policy_and_train import tiny_config
@@ -178,3 +179,18 @@ def test_offline_metrics_scores_checkpoints_beside_the_median_action(tmp_path):
     assert result["median_action_mae"] > 0 and result["command"].startswith("python -m tsmask_lite.offline_metrics")
     with pytest.raises(SystemExit):                              # every episode of data/sample would be held out
         offline_main(["--checkpoints", str(run / "policy.safetensors"), "--data", "data/sample"])
+
+
+def test_paired_comparison_counts_layouts_and_gives_the_exact_mcnemar_p_value():
+    a = {"seed": 0, "episodes_per_task": 20, "failed_seeds": {"x": [1, 2], "y": []}}
+    b = {"seed": 0, "episodes_per_task": 20, "failed_seeds": {"x": [2, 3, 4, 5, 6, 7], "y": [8, 9, 10, 11, 12]}}
+    result = paired_comparison(a, b)
+    assert (result["a_only"], result["b_only"], result["neither"], result["both"]) == (10, 1, 1, 28)
+    assert result["p_value"] == pytest.approx(2 * (1 + 11) / 2 ** 11)      # P(at most 1 of 11 discordant | fair coin), doubled
+    swapped = paired_comparison(b, a)
+    assert (swapped["a_only"], swapped["b_only"]) == (1, 10) and swapped["p_value"] == result["p_value"]
+    assert paired_comparison(a, a)["p_value"] == 1.0
+    with pytest.raises(ValueError, match="seed"):
+        paired_comparison(a, {**b, "seed": 1})
+    with pytest.raises(ValueError, match="different tasks"):
+        paired_comparison(a, {**b, "failed_seeds": {"x": []}})

@@ -236,6 +236,28 @@ def first_episodes(summary: dict, episodes_per_task: int) -> dict:
     return summarise(outcomes)
 
 
+def paired_comparison(a: dict, b: dict) -> dict:
+    """Two ``evaluate`` summaries of the same layouts (same seed, tasks and episode count) compared
+    episode by episode from their ``failed_seeds``: how many layouts only ``a`` solved, only ``b``,
+    both, neither, and the exact two-sided McNemar p-value (a binomial test on the discordant
+    layouts). Pairing removes the layout-to-layout variation that the two Wilson intervals both carry."""
+    for key in ("seed", "episodes_per_task"):
+        if a[key] != b[key]:
+            raise ValueError(f"the runs differ in {key} ({a[key]} against {b[key]}): not the same layouts")
+    if set(a["failed_seeds"]) != set(b["failed_seeds"]):
+        raise ValueError("the runs cover different tasks: not the same layouts")
+    counts = {"a_only": 0, "b_only": 0, "both": 0, "neither": 0}
+    for task, failed_a in a["failed_seeds"].items():
+        failed_a, failed_b = set(failed_a), set(b["failed_seeds"][task])
+        counts["a_only"] += len(failed_b - failed_a)
+        counts["b_only"] += len(failed_a - failed_b)
+        counts["neither"] += len(failed_a & failed_b)
+    counts["both"] = a["episodes_per_task"] * len(a["failed_seeds"]) - sum(counts.values())
+    discordant, fewer = counts["a_only"] + counts["b_only"], min(counts["a_only"], counts["b_only"])
+    tail = sum(math.comb(discordant, k) for k in range(fewer + 1)) / 2 ** discordant
+    return {**counts, "p_value": min(1.0, 2 * tail)}
+
+
 def _evaluate_task(job: tuple) -> tuple[str, list[dict]]:
     checkpoint, task, seeds, parallel, record, decoding, threads = job
     torch.set_num_threads(threads)

@@ -7,9 +7,10 @@ per-layer task/AQ keys and values cached; the uniform tokenizer's bin centres an
 normaliser turn tokens back into actions, :math:`a = \mathrm{unnorm}(c_{q})`.
 
 **Chunk execution.** The policy predicts T = 8 actions and executes the first ``execute`` of them
-(default 4) before predicting again: a receding horizon. Executing all 8 reacts to nothing for
-0.4 s of robot time; executing 1 costs a full decode per control step. ``ChunkController`` holds the
-queue; notebook 07 and ``python -m tsmask_lite.evaluate --execute K`` measure the choice.
+(default 4; the shipped checkpoint's header says 2) before predicting again: a receding horizon.
+Executing all 8 reacts to nothing for 0.4 s of robot time; executing 1 costs a full decode per
+control step. ``ChunkController`` holds the queue; notebook 07 and ``python -m tsmask_lite.evaluate
+--execute K`` measure the choice.
 """
 
 from __future__ import annotations
