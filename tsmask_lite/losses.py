@@ -14,6 +14,7 @@ iteration i in 1..I-1, :math:`\lceil \gamma(i/I) |\mathcal{M}| \rceil` (at least
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 
@@ -29,9 +30,17 @@ def neighbour_targets(targets: torch.Tensor, num_bins: int, sigma: float) -> tor
     Not in the paper (plain cross-entropy there): an option that tells the loss that bin 130 is a
     better guess than bin 5 when the answer is 128, since uniform bins are ordered.
     """
-    bins = torch.arange(num_bins, device=targets.device, dtype=torch.float32)
-    weight = torch.exp(-0.5 * ((bins - targets.unsqueeze(-1).float()) / sigma) ** 2)
-    return weight / weight.sum(dim=-1, keepdim=True)
+    return _neighbour_table(num_bins, float(sigma), targets.device)[targets]
+
+
+@functools.lru_cache(maxsize=8)
+def _neighbour_table(num_bins: int, sigma: float, device: torch.device) -> torch.Tensor:
+    """Row k: the soft target of bin k (built once; the loss gathers rows instead of recomputing
+    a Gaussian over V bins for every token of every batch: the same numbers, bit for bit)."""
+    with torch.inference_mode(False):      # a table first built during inference must still serve training
+        bins = torch.arange(num_bins, device=device, dtype=torch.float32)
+        weight = torch.exp(-0.5 * ((bins - bins[:, None]) / sigma) ** 2)
+        return weight / weight.sum(dim=-1, keepdim=True)
 
 
 def masked_token_loss(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor,

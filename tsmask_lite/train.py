@@ -344,7 +344,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
     no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "embedding" not in n)]
     # weight decay on matrices only, not on norms, biases and embeddings
     optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": config.weight_decay},
-                                   {"params": no_decay, "weight_decay": 0.0}], lr=config.lr, betas=(0.9, 0.99))
+                                   {"params": no_decay, "weight_decay": 0.0}], lr=config.lr, betas=(0.9, 0.99), foreach=True)
     generator = torch.Generator().manual_seed(config.seed)
     # one process: one generator for everything (so a resume is exact); several: the shared generator picks
     # the global batch (each process takes its slice), a per-process one draws augmentation and masks
