@@ -110,3 +110,21 @@ def test_neighbour_bin_loss_prefers_near_misses_over_far_ones():
     soft = [masked_token_loss(x, targets, mask, bin_sigma=2.0) for x in (near, far)]
     assert plain[0] == pytest.approx(plain[1].item())       # plain cross-entropy: a miss is a miss
     assert soft[0] < soft[1] - 2                            # neighbour targets: a near miss costs less
+
+
+def test_neighbour_targets_from_the_cached_table_equal_the_gaussian_computed_per_token_bit_for_bit():
+    from tsmask_lite.losses import neighbour_targets
+
+    targets = torch.randint(0, 256, (64, 8, 4), generator=torch.Generator().manual_seed(0))
+    bins = torch.arange(256, dtype=torch.float32)
+    weight = torch.exp(-0.5 * ((bins - targets.unsqueeze(-1).float()) / 1.5) ** 2)
+    direct = weight / weight.sum(dim=-1, keepdim=True)      # the formula the table replaced (run once per token)
+    with torch.inference_mode():                            # a table built under inference ...
+        neighbour_targets(targets, 256, sigma=1.25)
+    logits = torch.randn(64, 8, 4, 256, requires_grad=True)
+    soft = neighbour_targets(targets, 256, sigma=1.5)
+    assert torch.equal(soft, direct)
+    (-(soft * logits.log_softmax(-1)).sum()).backward()     # ... and one used in training both work
+    soft_inference = neighbour_targets(targets, 256, sigma=1.25)
+    (soft_inference * logits).sum().backward()
+    assert logits.grad is not None and not soft.requires_grad
