@@ -454,7 +454,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python -m tsmask_lite.train " + " ".join(sys.argv[1:] if argv is None else argv)
     policy = train(config, command=command)
     if int(os.environ.get("RANK", "0")) == 0:
-            print(f"policy written to {Path(config.out) / 'policy.safetensors'} "
+        print(f"policy written to {Path(config.out) / 'policy.safetensors'} "
               f"({policy.model.parameter_counts()['total']:,} parameters)")
 
 
