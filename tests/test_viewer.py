@@ -76,7 +76,6 @@ def test_viewer_rejects_a_corrupt_episode(tmp_path):
         RolloutViewer([bad], port=_free_port())
 
 
-@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"), reason="Debian chromium not installed (.ci/run installs it)")
 def _cube_and_table_pixels(shot) -> tuple[int, int, int, int]:
     image = cv2.imread(str(shot))[:, :, ::-1].astype(int)
     scene = image[250:620, 330:930]             # the table from the initial camera; the GUI panel lies to the right
@@ -88,6 +87,7 @@ def _cube_and_table_pixels(shot) -> tuple[int, int, int, int]:
     return red_cube, green_and_blue_cubes, table, r.size
 
 
+@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"), reason="Debian chromium not installed (.ci/run installs it)")
 def test_browser_renders_the_3d_scene(episode, tmp_path):
     assert CHROMIUM, "CI must install Debian chromium for the browser test"
     viewer = RolloutViewer([episode], port=_free_port())
@@ -96,14 +96,16 @@ def test_browser_renders_the_3d_scene(episode, tmp_path):
         viewer.show(30)
         command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                   "--enable-unsafe-swiftshader", "--virtual-time-budget=10000", "--window-size=1280,800",
+                   "--enable-unsafe-swiftshader", "--window-size=1280,800",
                    f"--screenshot={shot}", viewer.url]
         # software WebGL on a loaded machine can stall, or shoot before the scene has arrived (seen in a full
-        # CI run on 2026-12-16, both of two shots empty; the test alone passed): up to three shots
+        # CI run on 2026-12-16, both of two shots empty; the test alone passed; on 2026-12-17 all three 10 s shots
+        # were empty on a slowed host): up to three shots, each given twice the virtual time of the one before
         shots = 3
         for attempt in range(shots):
+            budget = f"--virtual-time-budget={10000 * 2 ** attempt}"
             try:
-                subprocess.run([*command, f"--user-data-dir={tempfile.mkdtemp()}"], capture_output=True,
+                subprocess.run([*command, budget, f"--user-data-dir={tempfile.mkdtemp()}"], capture_output=True,
                                timeout=240, check=True)
             except subprocess.TimeoutExpired:
                 if attempt == shots - 1:
