@@ -70,8 +70,9 @@ def test_bench_command_writes_the_headline_keys(tmp_path):
     path = tmp_path / "bench.json"
     main(["--checkpoint", str(out / "policy.safetensors"), "--repeats", "2", "--json", str(path)])
     result = json.loads(path.read_text())
-    for key in ("remask_ms", "naive_remask_ms", "ar_ms", "regression_ms", "realtime_factor"):
+    for key in ("remask_ms", "naive_remask_ms", "ar_ms", "regression_ms", "realtime_factor", "host_reference_ms"):
         assert result[key] > 0, key
+    assert result["host_reference_ms"] == result["1_thread"]["host_reference_ms"]      # timed in the same rounds
     assert result["realtime_factor"] == result["remask_ms"] / 1000 / (result["execute"] * CONTROL_TIMESTEP)
     assert set(result["remask_ms_by_iters"]) == {"1", "2", "4", "8", "16"}
 

@@ -9,6 +9,9 @@ times the four in turn, so load changes on a shared machine hit all four alike),
 and on all threads; also ReMask time against I, training steps per second of the TS-Mask loss,
 the process's peak memory, and ``realtime_factor``: compute time per second of robot time when
 ``execute`` of the T actions run per chunk at the environment's control rate (rendering not counted).
+``host_reference_ms`` times a fixed workload that does not depend on this code
+(``timing.host_reference_work``) in the same rounds: runs on different days compare only where it
+is about the same (the host's speed has varied up to 4x).
 Latency does not depend on the weights: the TS-Mask model is the shipped policy when it exists,
 the two baseline heads are freshly initialised at the same width and depth. ReMask decodes as the
 policy does (its header: sampled tokens for the shipped one); the autoregressive head decodes greedily,
@@ -29,7 +32,7 @@ import torch
 from tsmask_lite.atomic import write_json_atomic
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.policy import TSMaskPolicy
-from tsmask_lite.timing import interleaved_median_ms, median_ms
+from tsmask_lite.timing import host_reference_work, interleaved_median_ms, median_ms
 
 CONTROL_TIMESTEP = 0.05          # seconds per action (tsmask_lite.envs.tasks.CONTROL_TIMESTEP)
 SHIPPED = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
@@ -78,7 +81,8 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
                     "threads_all": all_threads}
     for label, threads in (("1_thread", 1), ("all_threads", all_threads)):
         timed = interleaved_median_ms({"remask_ms": remask, "naive_remask_ms": lambda: remask(cached=False),
-                                       "ar_ms": autoregressive, "regression_ms": regress}, repeats, 5, threads)
+                                       "ar_ms": autoregressive, "regression_ms": regress,
+                                       "host_reference_ms": host_reference_work}, repeats, 5, threads)
         result[label] = {name: stats["median"] for name, stats in timed.items()}
     one = result["1_thread"]
     result.update(one)                       # the headline keys: one thread, default I

@@ -67,3 +67,21 @@ def interleaved_median_ms(fns: dict[str, Callable[[], object]], repeats: int = 2
     finally:
         torch.set_num_threads(previous)
     return {name: _summary(values) for name, values in times.items()}
+
+
+_REFERENCE_SMALL = torch.linspace(-1, 1, 64)
+_REFERENCE_MATRIX = torch.linspace(-1, 1, 64 * 64).view(64, 64) / 64
+
+
+def host_reference_work() -> float:
+    """A fixed piece of work that stands for the host's speed, not the code's: 200 element-wise
+    operations on 64 numbers, 20 products of 64 x 64 matrices and a 2,000-step Python loop, the mix of
+    dispatch overhead and small compute that a batch-1 decoding pass is. Timed beside a benchmark, it
+    tells whether two runs saw the same machine: this shared host's speed has varied up to 4x."""
+    x, m = _REFERENCE_SMALL, _REFERENCE_MATRIX
+    for _ in range(200):
+        x = (x * 0.5).add_(0.25)
+    for _ in range(20):
+        m = m @ _REFERENCE_MATRIX
+    total = sum(i * i for i in range(2000))
+    return float(x[0]) + float(m[0, 0]) + total
