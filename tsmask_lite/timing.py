@@ -74,7 +74,7 @@ _REFERENCE_MATRIX = torch.linspace(-1, 1, 64 * 64).view(64, 64) / 64
 
 
 def host_reference_work() -> float:
-    """A fixed piece of work that stands for the host's speed, not the code's: 200 element-wise
+    """A fixed piece of work that stands for the host's speed, not the code's: 400 element-wise
     operations on 64 numbers, 20 products of 64 x 64 matrices and a 2,000-step Python loop, the mix of
     dispatch overhead and small compute that a batch-1 decoding pass is. Timed beside a benchmark, it
     tells whether two runs saw the same machine: this shared host's speed has varied up to 4x."""
