@@ -79,3 +79,18 @@ def test_decode_history_plot():
     with pytest.raises(ValueError, match="empty"):
         viz.plot_decode_history([])
     plt.close("all")
+
+
+def test_architecture_command_writes_a_png(tmp_path, capsys):
+    out = tmp_path / "figures" / "architecture.png"
+    viz.main(["--architecture", str(out)])
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and 10_000 < len(data) < 300_000   # a real image, and a small one
+    assert str(out) in capsys.readouterr().out
+    again = tmp_path / "again.png"
+    viz.main(["--architecture", str(again)])
+    assert again.read_bytes() == data                                          # deterministic: no time stamp
+    assert b"Software" not in data
+    with pytest.raises(SystemExit):
+        viz.main(["--architecture", str(tmp_path / "architecture.jpg")])
+    plt.close("all")

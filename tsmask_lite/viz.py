@@ -3,12 +3,20 @@
 Colours are the Okabe-Ito palette, which stays distinguishable under the common colour-vision
 deficiencies. Grids put time (the T frames of a chunk) on the x-axis and the D action dimensions
 on the y-axis, as in the paper's Fig. "Temporal-Spatial 2D Token Masking".
+
+The architecture figure of the README and ``docs/design.md`` is ``draw_architecture`` saved by
+
+    python -m tsmask_lite.viz --architecture docs/architecture.png
+
+(same pixels on every run with the same matplotlib: no timestamp or version in the file).
 """
 
 from __future__ import annotations
 
+import argparse
 import textwrap
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -275,3 +283,42 @@ def plot_decode_history(history: Sequence, index: int = 0, title: str = "") -> t
     fig.colorbar(im, ax=axes[1].tolist(), fraction=0.02, label="p(chosen token)")
     fig.suptitle(title, fontsize=10, x=0.4)
     return fig, axes
+
+
+def save_architecture(path: str | Path, num_layers: int = 3, dpi: int = 120) -> Path:
+    """Write ``draw_architecture`` as a PNG at ``path`` (folders created) and return the path.
+
+    Drawn on a bare ``Figure`` (no pyplot state, no display needed); the PNG carries no software or
+    time metadata, so the same matplotlib writes the same bytes every time.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"the architecture figure is written as PNG; give a .png path, got {str(path)!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = Figure(figsize=(10, 4.6))
+    draw_architecture(fig.add_subplot(), num_layers=num_layers)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight", metadata={"Software": None})
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m tsmask_lite.viz --architecture PATH.png [--layers L] [--dpi N]``: write the figure."""
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.viz", description=(
+        "Write the course's figures as files. --architecture PATH.png draws the paper's overview "
+        "(the figure in README.md and docs/design.md)."))
+    parser.add_argument("--architecture", metavar="PATH.png", required=True,
+                        help="where to write the architecture figure, e.g. docs/architecture.png")
+    parser.add_argument("--layers", type=int, default=3, help="VLM layers / expert blocks drawn (default 3)")
+    parser.add_argument("--dpi", type=int, default=120, help="resolution in dots per inch (default 120)")
+    args = parser.parse_args(argv)
+    if args.layers < 1 or args.dpi < 10:
+        parser.error("need --layers >= 1 and --dpi >= 10")
+    try:
+        path = save_architecture(args.architecture, num_layers=args.layers, dpi=args.dpi)
+    except ValueError as error:
+        parser.error(str(error))
+    print(f"wrote {path} ({path.stat().st_size // 1024} KB)")
+
+
+if __name__ == "__main__":
+    main()
