@@ -1,4 +1,4 @@
-"""Check functions for the notebooks' exercises (DESIGN.md section 6).
+"""Check functions for the notebooks' exercises (docs/design.md, section 7.3).
 
 A student fills a small function in a notebook and passes it to a ``check_*`` helper, which says
 "correct", shows what is wrong, or says "not attempted yet" while the stub still raises

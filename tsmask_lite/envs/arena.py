@@ -1,8 +1,8 @@
 """The LIBERO-mini arena: a floor, a table, shadow-free lights and the fixed ``front`` camera.
 
-Rendering speed on a software OpenGL stack is dominated by the shadow map (PLATFORM_NOTES.md), so
-lights cast no shadows, materials do not reflect and multi-sampling is off, unless ``pretty=True``
-(for videos). The table top is at z = 0 in the arena frame.
+Rendering speed on a software OpenGL stack is dominated by the shadow map (docs/design.md,
+section 9), so lights cast no shadows, materials do not reflect and multi-sampling is off, unless
+``pretty=True`` (for videos). The table top is at z = 0 in the arena frame.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Scripted experts: waypoint controllers that solve every LIBERO-mini task (DESIGN.md section 4).
+"""Scripted experts: waypoint controllers that solve every LIBERO-mini task (docs/design.md, section 5).
 
 For each stage: move above the cube, descend until the pad touches its top, switch suction on, lift,
 move above the place, descend, release, lift. Waypoints are recomputed from the current physics

@@ -3,8 +3,8 @@
 Three slide joints (x, y, z) under position control, with gravity compensation, carry a square
 suction pad. A MuJoCo adhesion actuator pulls on whatever the pad touches while the gripper command
 is on: a grasp only needs the pad to land on top of a cube, a tolerance of about +-2 cm, far wider
-than what a 64 x 64 camera resolves (DESIGN.md section 4). The task turns actions (end-effector
-deltas plus a gripper command) into joint targets; see ``tasks.py``.
+than what a 64 x 64 camera resolves (docs/design.md, sections 4.1 and 5). The task turns actions
+(end-effector deltas plus a gripper command) into joint targets; see ``tasks.py``.
 """
 
 from __future__ import annotations

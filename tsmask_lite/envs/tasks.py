@@ -1,4 +1,4 @@
-"""LIBERO-mini: language-conditioned tabletop tasks in ``dm_control.composer`` (DESIGN.md section 4).
+"""LIBERO-mini: language-conditioned tabletop tasks in ``dm_control.composer`` (docs/design.md, section 5).
 
 Every task is a list of pick-and-place *stages*; a stage names the cube to pick (by colour, or in
 the ``spatial`` suite by where it lies: left, middle, right) and where to put it (the bin, the
