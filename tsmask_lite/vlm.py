@@ -10,7 +10,7 @@ features per image with an MLP projector into a Qwen2.5-0.5B. Here, at small sca
 * **deviation from the paper:** the CNN branches are FiLM-conditioned on the instruction and the
   pooled instruction embedding is added to every token (``film=True``). A 0.5B language model fuses
   language and vision by attention; a tiny model trained from scratch learned to ignore the
-  instruction without this (DESIGN.md section 7). ``film=False`` turns it off for comparison;
+  instruction without this (docs/design.md, section 4.2). ``film=False`` turns it off for comparison;
 * the instruction is embedded word by word (``instruction.WordTokenizer``), proprioception is one
   token (standardised with the training data's statistics, ``ProprioEncoder``), the Action Queries
   are appended, and L bidirectional transformer layers follow;
@@ -154,8 +154,9 @@ class TwinImageEncoder(nn.Module):
     Both branches end in an (H/8) x (W/8) feature map, cut into ``image_grid`` x ``image_grid``
     cells, one token each. With ``pooling="cells"`` a token reads its whole cell (channels times
     positions), so where a cube lies inside the cell survives; ``"average"`` mean-pools the cell,
-    which keeps only which quarter of the image it is in (the shipped checkpoint's setting). With an
-    MLP read-out on one task, cells reached a training x error of 0.09 against 0.15 (README).
+    which keeps only which quarter of the image it is in (checkpoints saved before the option
+    existed load with it). With an MLP read-out on one task, cells reached a training x error of
+    0.09 against 0.15 (docs/design.md, section 4.1).
     """
 
     def __init__(self, config: VLMConfig) -> None:
