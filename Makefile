@@ -21,19 +21,27 @@ export MUJOCO_GL
 
 # Pytest over the unit tests and the notebooks; nbval runs each notebook top to bottom.
 PYTEST_ARGS := tests notebooks --nbval-lax --nbval-current-env
+# Extra JupyterLab arguments for `make course`, e.g. JUPYTER_ARGS=--ip=0.0.0.0 in a container.
+JUPYTER_ARGS ?=
 
 .PHONY: setup course test html clean
 
 setup: $(VENV)/.installed
 
+# The stamp is touched only after both installs succeed, so an interrupted install is redone, and
+# it is newer than pyproject.toml and this Makefile afterwards: while neither changes, `make setup`
+# (and so `make course` / `make test`) runs no install at all (tests/test_course_launch.py checks).
 $(VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install $(TORCH_PIP_ARGS) torch==$(TORCH_VERSION)
 	$(BIN)/python -m pip install -e '.[course,dev,hf]'
 	touch $@
 
+# JupyterLab on notebooks/, through a launcher that works as root (containers, WSL), without a
+# display (prints the URL with its token) and on a busy port (takes the next free one); it listens
+# on 127.0.0.1 only. See tsmask_lite/course.py.
 course: setup
-	$(BIN)/jupyter lab notebooks/
+	$(BIN)/python -m tsmask_lite.course --notebooks notebooks $(JUPYTER_ARGS)
 
 test: setup
 	TSMASK_FAST=1 $(BIN)/python -m pytest $(PYTEST_ARGS)

@@ -123,6 +123,7 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.synthetic": set(),
     "tsmask_lite.vq_baseline": set(),
     "tsmask_lite.viz": set(),
+    "tsmask_lite.course": set(),                   # the `make course` launcher: standard library only
     "tsmask_lite.exercises": {"tsmask_lite.tokenizer", "tsmask_lite.masking"},
     "tsmask_lite.instruction": set(),
     "tsmask_lite.bridge": set(),
