@@ -2,24 +2,25 @@
 config, schedule, augmentation and resume-without-loss."""
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from tsmask_lite.checkpoint import save_checkpoint
+from tsmask_lite.config import TrainConfig
 from tsmask_lite.policy import ChunkController, TSMaskPolicy
-from tsmask_lite.train import TrainConfig, learning_rate, parse_config, random_shift, read_log, train
+from tsmask_lite.train import learning_rate, parse_config, random_shift, read_log, train
 
 SAMPLE = "data/sample"
 
 
 def tiny_config(out, **overrides) -> TrainConfig:
-    config = TrainConfig(data=SAMPLE, out=str(out), steps=6, batch_size=8, warmup_steps=2, width=32, num_layers=1,
-                         num_heads=2, channels=8, num_action_queries=2, val_episodes_per_task=0, log_every=2,
-                         eval_every=2, checkpoint_every=3, num_iters=2, threads=1)
-    return replace(config, **overrides)
+    config = TrainConfig().override(data=SAMPLE, out=str(out), steps=6, batch_size=8, warmup_steps=2, width=32,
+                                    num_layers=1, num_heads=2, channels=8, num_action_queries=2,
+                                    val_episodes_per_task=0, log_every=2, eval_every=2, checkpoint_every=3,
+                                    num_iters=2, threads=1)
+    return config.override(**overrides)
 
 
 @pytest.fixture(scope="module")
@@ -38,12 +39,12 @@ def observations(n, proprio=None):
 
 def test_training_writes_policy_log_and_config(trained):
     out, _ = trained
-    assert json.loads((out / "config.json").read_text())["steps"] == 6
+    assert json.loads((out / "config.json").read_text())["optim"]["steps"] == 6
     rows = read_log(out / "log.jsonl")
     assert [r["step"] for r in rows] == [2, 4, 6]
     assert all(np.isfinite(r["loss"]) and r["lr"] > 0 for r in rows)
     policy, meta = TSMaskPolicy.load(out / "policy.safetensors")
-    assert meta["training"]["steps"] == 6 and meta["training"]["config"]["width"] == 32
+    assert meta["training"]["steps"] == 6 and meta["training"]["config"]["model"]["width"] == 32
     assert meta["code_version"].startswith("0.")
     assert policy.words.vocabulary == trained[1].words.vocabulary
     # the proprioception statistics of the training data travel with the checkpoint
@@ -113,20 +114,24 @@ def test_resume_refuses_a_different_config(tmp_path):
 
 def test_config_from_the_command_line_and_bad_values(tmp_path):
     config = parse_config(["--steps", "7", "--layer-aligned", "false", "--mask-scheme", "1d", "--lam", "0"])
-    assert (config.steps, config.layer_aligned, config.mask_scheme, config.lam) == (7, False, "1d", 0.0)
+    assert (config.optim.steps, config.model.layer_aligned, config.loss.mask_scheme, config.loss.lam) == (
+        7, False, "1d", 0.0)
     path = tmp_path / "c.json"
-    path.write_text(json.dumps({"steps": 9, "bin_sigma": 0.0}))
+    path.write_text(json.dumps({"train": {"optim": {"steps": 9}, "loss": {"bin_sigma": 0.0}}}))
     config = parse_config(["--config", str(path), "--steps", "11"])
-    assert (config.steps, config.bin_sigma) == (11, 0.0)
+    assert (config.optim.steps, config.loss.bin_sigma) == (11, 0.0)
+    path.write_text(json.dumps({"steps": 9, "bin_sigma": 0.0}))          # a flat config (old run folders) too
+    assert parse_config(["--config", str(path)]).optim.steps == 9
     with pytest.raises(SystemExit):
         parse_config(["--mask-scheme", "3d"])
-    path.write_text(json.dumps({"stpes": 9}))
-    with pytest.raises(SystemExit):
-        parse_config(["--config", str(path)])
+    for typo in ({"stpes": 9}, {"train": {"optim": {"stpes": 9}}}):
+        path.write_text(json.dumps(typo))
+        with pytest.raises(SystemExit):
+            parse_config(["--config", str(path)])
 
 
 def test_learning_rate_warms_up_then_decays_by_cosine():
-    config = TrainConfig(steps=100, warmup_steps=10, lr=1e-3, min_lr_ratio=0.1)
+    config = TrainConfig().override(steps=100, warmup_steps=10, lr=1e-3, min_lr_ratio=0.1)
     lrs = [learning_rate(config, s) for s in range(100)]
     assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
     assert all(a >= b for a, b in zip(lrs[9:], lrs[10:]))
@@ -314,9 +319,9 @@ def test_baseline_head_config_errors():
     with pytest.raises(ValueError, match="unknown baseline head 'lstm'"):
         HeadConfig("lstm", 8, 4, 32)
     with pytest.raises(ValueError, match="head must be"):
-        TrainConfig(head="lstm", aux_weight=0.0, aq_summary=False).validate()
+        TrainConfig().override(head="lstm", aux_weight=0.0, aq_summary=False).validate()
     with pytest.raises(ValueError, match="aux_weight"):
-        TrainConfig(head="regression", aux_weight=1.0).validate()
+        TrainConfig().override(head="regression", aux_weight=1.0).validate()
 
 
 def test_layout_check_reports_a_collapsed_image_encoder(tmp_path):

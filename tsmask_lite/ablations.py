@@ -17,15 +17,15 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from tsmask_lite.atomic import write_json_atomic
-from tsmask_lite.train import TrainConfig, split_datasets, train, validation_metrics
+from tsmask_lite.config import DataConfig, OptimConfig, TrainConfig
+from tsmask_lite.train import split_datasets, train, validation_metrics
 
-# table -> variant -> TrainConfig overrides
+# table -> variant -> TrainConfig overrides (by flag name)
 TABLES = {
     "masks": {"2d": {"mask_scheme": "2d"}, "1d": {"mask_scheme": "1d"}, "1d_matched": {"mask_scheme": "1d_matched"}},
     "unroll": {"lambda_0": {"lam": 0.0}, "lambda_0.5": {"lam": 0.5}, "lambda_1": {"lam": 1.0}},
@@ -63,8 +63,8 @@ def paired_differences(table: dict, metric: str = "val_mae") -> dict:
 def run_name(config: TrainConfig) -> str:
     """Folder name of a run, from the switches the tables vary (so Table III's 2D run, Table IV's
     lambda = 0.5 run and the bridge table's layer-aligned run are one and the same)."""
-    bridge = "aligned" if config.layer_aligned else "lastlayer"
-    return f"{config.mask_scheme}_lam{config.lam:g}_{bridge}_seed{config.seed}"
+    bridge = "aligned" if config.model.layer_aligned else "lastlayer"
+    return f"{config.loss.mask_scheme}_lam{config.loss.lam:g}_{bridge}_seed{config.seed}"
 
 
 def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episodes_per_task: int = 0,
@@ -73,16 +73,16 @@ def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episo
     if table not in TABLES:
         raise ValueError(f"unknown table {table!r}; expected one of {sorted(TABLES)}")
     train_set, val_set = split_datasets(base)
-    results: dict = {"table": table, "base_config": vars(base).copy(), "seeds": seeds, "runs": {}, "variants": {},
+    results: dict = {"table": table, "base_config": base.to_dict(), "seeds": seeds, "runs": {}, "variants": {},
                      "scored_on": "held-out episodes" if val_set is not None else "training episodes (no hold-out)"}
     val_set = val_set or train_set
     for variant, overrides in TABLES[table].items():
         rows = []
         for seed in seeds:
-            config = replace(base, **overrides, seed=seed)
-            config = replace(config, out=str(runs / run_name(config)))
+            config = base.override(**overrides, seed=seed)
+            config = config.override(out=str(runs / run_name(config)))
             policy = train(config, command=f"ablations {table} {variant} seed {seed}")
-            row = {"seed": seed, **validation_metrics(policy, val_set, base.val_windows, seed=0)}
+            row = {"seed": seed, **validation_metrics(policy, val_set, base.data.val_windows, seed=0)}
             if episodes_per_task:
                 from tsmask_lite.envs import list_tasks
                 from tsmask_lite.evaluate import evaluate
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--data", default=TrainConfig.data)
+    parser.add_argument("--data", default=DataConfig.path)
     parser.add_argument("--runs", type=Path, default=Path("runs/ablations"))
     parser.add_argument("--episodes-per-task", type=int, default=0, help="also evaluate in the environment")
     parser.add_argument("--workers", type=int, default=1)
@@ -119,9 +119,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes_per_task:
         from tsmask_lite.runtime import configure_rendering
         configure_rendering()
-    base = TrainConfig(data=args.data, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
-                       warmup_steps=min(TrainConfig.warmup_steps, args.steps // 10 + 1),
-                       eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
+    base = TrainConfig().override(data=args.data, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
+                                  warmup_steps=min(OptimConfig.warmup_steps, args.steps // 10 + 1),
+                                  eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
     results = run_table(args.table, base, args.seeds, args.runs, args.episodes_per_task, args.workers)
     results["command"] = "python -m tsmask_lite.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
     write_json_atomic(args.json, results)

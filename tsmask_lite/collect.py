@@ -25,6 +25,7 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from tsmask_lite.atomic import save_npz_atomic, write_json_atomic
+from tsmask_lite.recipe import parse_with_recipe
 from tsmask_lite.runtime import configure_rendering
 
 
@@ -163,7 +164,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
-    args = parser.parse_args(argv)
+    parser.add_argument("--config", type=Path, default=None,
+                        help="recipe JSON (e.g. configs/policy.json): its 'collect' section sets the defaults")
+    args = parse_with_recipe(parser, argv, "collect")
     if args.episodes_per_task < 1:
         parser.error("--episodes-per-task must be positive")
     if not args.expert_check and args.out is None:

@@ -30,10 +30,10 @@ class ExpertConfig:
     T: int = 8
     D: int = 7
     num_bins: int = 256
-    width: int = 128
+    width: int = 64
     num_heads: int = 4
     num_layers: int = 3
-    cond_width: int = 128
+    cond_width: int = 64
     layer_aligned: bool = True
     aq_summary: bool = False       # add a linear read-out of the last layer's AQ stream to every action token
     num_aq: int = 0                # AQ-stream length (needed with aq_summary and aux_regression)
@@ -77,8 +77,8 @@ class ActionExpert(nn.Module):
                              f"{backbone.num_layers} layers; layer-aligned conditioning needs one per block")
         task_padding = backbone.padding[:, backbone.task_index]
         conditions = []
-        for l, (block, norm) in enumerate(zip(self.blocks, self.cond_norms)):
-            states = norm(backbone.hidden_states[l if cfg.layer_aligned else -1])
+        for layer, (block, norm) in enumerate(zip(self.blocks, self.cond_norms)):
+            states = norm(backbone.hidden_states[layer if cfg.layer_aligned else -1])
             conditions.append(block.attn.condition_kv(states[:, backbone.aq_index], states[:, backbone.task_index],
                                                       task_padding, num_self=cfg.T * cfg.D))
         if self.aq_summary is not None:

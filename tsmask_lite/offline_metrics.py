@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from tsmask_lite.atomic import write_json_atomic
+from tsmask_lite.config import DataConfig, TrainConfig
 from tsmask_lite.data import DemonstrationDataset
 from tsmask_lite.policy import TSMaskPolicy
-from tsmask_lite.train import TrainConfig, split_datasets, validation_metrics
+from tsmask_lite.train import split_datasets, validation_metrics
 
 
 def median_action_error(train_set: DemonstrationDataset, val_set: DemonstrationDataset, windows: int,
@@ -38,14 +39,14 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m tsmask_lite.offline_metrics", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoints", type=Path, nargs="+", required=True)
-    parser.add_argument("--data", default=TrainConfig.data)
-    parser.add_argument("--windows", type=int, default=TrainConfig.val_windows)
+    parser.add_argument("--data", default=DataConfig.path)
+    parser.add_argument("--windows", type=int, default=DataConfig.val_windows)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     try:
-        train_set, val_set = split_datasets(TrainConfig(data=args.data))
+        train_set, val_set = split_datasets(TrainConfig().override(data=args.data))
     except ValueError as exc:
-        parser.error(f"{exc} (the data needs training episodes and the {TrainConfig.val_episodes_per_task} "
+        parser.error(f"{exc} (the data needs training episodes and the {DataConfig.val_episodes_per_task} "
                      f"held-out episodes per task that training holds out)")
     result = {"data": args.data, "windows": args.windows,
               "median_action_mae": median_action_error(train_set, val_set, args.windows), "checkpoints": {}}

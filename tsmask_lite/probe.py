@@ -15,15 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 
 import numpy as np
 import torch
 from torch import nn
 
 from tsmask_lite.atomic import write_json_atomic
+from tsmask_lite.config import DataConfig, TrainConfig
 from tsmask_lite.data import DemonstrationDataset
-from tsmask_lite.train import TrainConfig, make_policy, random_shift, split_datasets
+from tsmask_lite.train import make_policy, random_shift, split_datasets
 
 READOUTS = ("aq", "all")
 
@@ -50,25 +50,25 @@ def run_probe(config: TrainConfig, readout: str, steps: int, eval_every: int) ->
     n = len(vlm.aq_index) if readout == "aq" else vlm.num_tokens
     head = nn.Linear(n * vlm.width, train_set.actions.shape[1])
     params = [*vlm.parameters(), *head.parameters()]
-    optimizer = torch.optim.AdamW(params, config.lr)
+    optimizer = torch.optim.AdamW(params, config.optim.lr)
     generator = torch.Generator().manual_seed(config.seed)
     median = np.abs(val_set.actions - np.median(train_set.actions, 0)).mean(0).tolist()
     curve = []
     for step in range(1, steps + 1):
-        batch = train_set.batch(torch.randint(len(train_set), (config.batch_size,), generator=generator).numpy())
+        batch = train_set.batch(torch.randint(len(train_set), (config.optim.batch_size,), generator=generator).numpy())
         for cam in ("front", "wrist"):
-            batch[cam] = random_shift(batch[cam], config.augment_shift, generator)
+            batch[cam] = random_shift(batch[cam], config.data.augment_shift, generator)
         loss = (_predict(vlm, head, readout, batch) - batch["actions"][:, 0]).abs().mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+        torch.nn.utils.clip_grad_norm_(params, config.optim.grad_clip)
         optimizer.step()
         if step % eval_every == 0 or step == steps:
             row = {"step": step, "train_mae_per_dim": _error(vlm, head, readout, train_set),
                    "val_mae_per_dim": _error(vlm, head, readout, val_set)}
             curve.append(row)
             print(json.dumps(row), flush=True)
-    return {"readout": readout, "config": vars(config).copy(), "median_predictor_val_mae_per_dim": median,
+    return {"readout": readout, "config": config.to_dict(), "median_predictor_val_mae_per_dim": median,
             "curve": curve}
 
 
@@ -77,22 +77,22 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m tsmask_lite.probe", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--readout", choices=READOUTS, default="aq")
-    parser.add_argument("--data", default=TrainConfig.data)
+    parser.add_argument("--data", default=DataConfig.path)
     parser.add_argument("--tasks", default="object/red_cube_in_bin")
     parser.add_argument("--steps", type=int, default=900)
     parser.add_argument("--eval-every", type=int, default=300)
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--aq-readout", action="store_true", help="the lite VLM's aq_readout switch")
     parser.add_argument("--pooling", choices=("cells", "average"), default="cells")
-    parser.add_argument("--val-episodes-per-task", type=int, default=TrainConfig.val_episodes_per_task)
+    parser.add_argument("--val-episodes-per-task", type=int, default=DataConfig.val_episodes_per_task)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", help="write the curve here")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    config = replace(TrainConfig(), data=args.data, tasks=args.tasks, batch_size=args.batch_size,
-                     aq_readout=args.aq_readout, pooling=args.pooling, seed=args.seed,
-                     val_episodes_per_task=args.val_episodes_per_task)
+    config = TrainConfig().override(data=args.data, tasks=args.tasks, batch_size=args.batch_size,
+                                    aq_readout=args.aq_readout, pooling=args.pooling, seed=args.seed,
+                                    val_episodes_per_task=args.val_episodes_per_task)
     result = run_probe(config, args.readout, args.steps, args.eval_every)
     if args.json:
         write_json_atomic(args.json, result)

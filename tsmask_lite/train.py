@@ -3,8 +3,11 @@ r"""``python -m tsmask_lite.train``: train the TS-Mask policy on a demonstration
 The loss is the paper's (Sec. "Training and Inference"):
 :math:`\mathcal{L} = (\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll}) / (1 + \lambda)`, with 2D
 temporal-spatial masks (or 1D, for the Table III ablation), ``lam`` for Table IV and
-``layer_aligned`` for the bridge ablation, all fields of ``TrainConfig``. Every field can be set on
-the command line (``--steps 2000 --mask-scheme 1d --layer-aligned false``) or from ``--config FILE``.
+``layer_aligned`` for the bridge ablation, all fields of ``TrainConfig`` (``config.py``). A recipe
+comes from ``--config FILE`` (the shipped policy's: ``--config configs/policy.json``) and every leaf
+field can be overridden on the command line (``--steps 2000 --mask-scheme 1d --layer-aligned false``).
+The checkpoint's decoding header (I, actions executed per chunk, temperature) is the config's
+``decoding`` group, so the command writes the shipped file as it ships.
 
 The run folder holds ``config.json``, ``log.jsonl`` (one JSON object per logged step),
 ``state.safetensors`` (weights, AdamW moments, the random generator and the step, written
@@ -12,8 +15,8 @@ atomically every ``checkpoint_every`` steps) and, at the end, ``policy.safetenso
 same command again resumes from ``state.safetensors``: the batches, masks and augmentations after
 the resume are the ones an uninterrupted run would have drawn, so nothing is lost or repeated.
 
-Course-scale additions, on by default because a backbone trained from scratch needs them (README,
-"Why the early policies were blind"): GroupNorm in the image encoder (``conv_norm``), the Action
+Course-scale additions, on by default because a backbone trained from scratch needs them
+(docs/design.md, "Deviations from the paper"): GroupNorm in the image encoder (``conv_norm``), the Action
 Queries' read-out of the vision tokens (``aq_readout``), the AQ summary added to every action token
 (``aq_summary``) and the auxiliary L1 regression of the chunk (``aux_weight``). ``--head
 autoregressive`` or ``--head regression`` trains a baseline head instead of the TS-Mask expert
@@ -30,9 +33,8 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -40,90 +42,14 @@ import torch.distributed as dist
 from tqdm.auto import tqdm
 
 from tsmask_lite.atomic import atomic_path, write_json_atomic
-from tsmask_lite.baselines import HEADS, BaselineModel, HeadConfig
+from tsmask_lite.baselines import BaselineModel, HeadConfig
 from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
+from tsmask_lite.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
 from tsmask_lite.data import DemonstrationDataset
 from tsmask_lite.expert import ExpertConfig
 from tsmask_lite.policy import CAMERAS, TSMaskPolicy, build_model
 from tsmask_lite.runtime import code_version
 from tsmask_lite.vlm import LiteVLM, VLMConfig
-
-
-@dataclass
-class TrainConfig:
-    """Everything that defines a training run (JSON-serialisable; saved with the policy)."""
-
-    data: str = "data/cache/demos"
-    out: str = "runs/policy"
-    steps: int = 6000
-    batch_size: int = 64
-    lr: float = 1e-3
-    warmup_steps: int = 300
-    min_lr_ratio: float = 0.05        # cosine decays to lr * min_lr_ratio
-    weight_decay: float = 0.01
-    grad_clip: float = 1.0
-    mask_scheme: str = "2d"           # "2d", "1d" (same r) or "1d_matched" (same masked fraction)
-    lam: float = 0.5                  # weight of the step-unroll loss
-    layer_aligned: bool = True        # False: every expert block reads the last VLM layer only
-    bin_sigma: float = 1.5            # > 0: Gaussian neighbour-bin targets (not in the paper; 0 = plain CE)
-    label_smoothing: float = 0.0
-    augment_shift: int = 4            # random shift of up to this many pixels (pad and crop)
-    width: int = 64
-    num_layers: int = 3
-    num_heads: int = 4
-    channels: int = 16
-    image_grid: int = 2
-    num_action_queries: int = 4
-    film: bool = True
-    keypoints: bool = False           # spatial-softmax keypoints in the image encoder (see vlm.py)
-    pooling: str = "cells"            # image tokens keep their cell's feature map ("cells") or average it
-    aq_readout: bool = True           # Action Queries start from a read-out of all vision tokens (see vlm.py)
-    conv_norm: bool = True            # GroupNorm after every convolution of the image encoder (see vlm.py)
-    aq_summary: bool = True           # every action token gets a read-out of the AQ stream (see expert.py)
-    aux_weight: float = 1.0           # > 0: auxiliary L1 regression of the chunk from the AQ stream (see model.py)
-    head: str = "tsmask"              # "tsmask", or a baseline head: "autoregressive" or "regression" (baselines.py)
-    T: int = 8
-    num_iters: int = 8                # ReMask iterations at validation and in the saved policy
-    execute: int = 4                  # actions executed per predicted chunk
-    tasks: str = ""                   # comma-separated task names to train on (empty: every task)
-    task_weights: str = ""            # "task=w,...": sample that task's windows w times as often (others 1)
-    val_episodes_per_task: int = 2    # the first N episodes of each task are held out
-    val_windows: int = 512
-    log_every: int = 50
-    eval_every: int = 1000
-    checkpoint_every: int = 500
-    seed: int = 0
-    threads: int = 0                  # torch threads; 0 keeps torch's default
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad field."""
-        if self.mask_scheme not in ("2d", "1d", "1d_matched"):
-            raise ValueError(f"mask_scheme must be 2d, 1d or 1d_matched, got {self.mask_scheme!r}")
-        for name in ("steps", "batch_size", "checkpoint_every", "log_every", "eval_every", "num_iters"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.lam < 0 or self.lr <= 0 or self.bin_sigma < 0 or not 1 <= self.execute <= self.T:
-            raise ValueError("need lam >= 0, lr > 0, bin_sigma >= 0 and 1 <= execute <= T")
-        if self.head not in ("tsmask", *HEADS):
-            raise ValueError(f"head must be tsmask, {' or '.join(HEADS)}, got {self.head!r}")
-        parse_task_weights(self.task_weights)
-        if self.head != "tsmask" and (self.aux_weight > 0 or self.aq_summary):
-            raise ValueError(f"aux_weight and aq_summary belong to the TS-Mask expert, not the {self.head} head")
-
-
-def parse_task_weights(text: str) -> dict[str, float]:
-    """``"goal/blue_on_red=2,long/x=1.5"`` as ``{task: weight}``; a malformed entry is an error naming it."""
-    weights = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        name, sep, value = item.partition("=")
-        try:
-            weight = float(value)
-        except ValueError:
-            weight = float("nan")
-        if not sep or not name or not math.isfinite(weight) or weight <= 0:
-            raise ValueError(f"task_weights entry {item!r} is not task=positive-number")
-        weights[name] = weight
-    return weights
 
 
 class WindowSampler:
@@ -146,11 +72,12 @@ class WindowSampler:
 
 def learning_rate(config: TrainConfig, step: int) -> float:
     """Linear warm-up over ``warmup_steps``, then cosine decay to ``lr * min_lr_ratio`` at ``steps``."""
-    if step < config.warmup_steps:
-        return config.lr * (step + 1) / config.warmup_steps
-    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
-    floor = config.lr * config.min_lr_ratio
-    return floor + (config.lr - floor) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+    o = config.optim
+    if step < o.warmup_steps:
+        return o.lr * (step + 1) / o.warmup_steps
+    progress = (step - o.warmup_steps) / max(1, o.steps - o.warmup_steps)
+    floor = o.lr * o.min_lr_ratio
+    return floor + (o.lr - floor) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
 
 
 def random_shift(images: torch.Tensor, max_shift: int, generator: torch.Generator) -> torch.Tensor:
@@ -170,51 +97,57 @@ def split_datasets(config: TrainConfig) -> tuple[DemonstrationDataset, Demonstra
     def episode_number(entry: dict) -> int:
         return int(Path(entry["file"]).stem.rsplit("__", 1)[1])
 
-    held = config.val_episodes_per_task
-    tasks = {t for t in config.tasks.split(",") if t}
+    d = config.data
+    held = d.val_episodes_per_task
+    tasks = {t for t in d.tasks.split(",") if t}
 
     def wanted(entry: dict) -> bool:
         return not tasks or entry["task"] in tasks
 
-    train = DemonstrationDataset(config.data, T=config.T, select=lambda e: wanted(e) and episode_number(e) >= held)
-    val = (DemonstrationDataset(config.data, T=config.T, select=lambda e: wanted(e) and episode_number(e) < held)
+    T = config.model.T
+    train = DemonstrationDataset(d.path, T=T, select=lambda e: wanted(e) and episode_number(e) >= held)
+    val = (DemonstrationDataset(d.path, T=T, select=lambda e: wanted(e) and episode_number(e) < held)
            if held else None)
     return train, val
 
 
 def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPolicy:
-    """A freshly initialised policy sized by ``config`` for ``dataset``'s vocabulary and actions."""
+    """A freshly initialised policy sized by ``config.model`` for ``dataset``'s vocabulary and
+    actions, with ``config.decoding``'s settings."""
     torch.manual_seed(config.seed)
+    m = config.model
     proprio_dim = dataset.frames["proprio"].shape[1]
     proprio_mean, proprio_std = dataset.proprio_statistics()
     vlm = VLMConfig(vocab_size=dataset.words.size, max_words=dataset.words.max_len, cameras=CAMERAS,
-                    image_size=dataset.frames["front"].shape[1], image_grid=config.image_grid,
-                    channels=config.channels, proprio_dim=proprio_dim, width=config.width,
-                    num_layers=config.num_layers, num_heads=config.num_heads,
-                    num_action_queries=config.num_action_queries, film=config.film,
-                    keypoints=config.keypoints, pooling=config.pooling, aq_readout=config.aq_readout,
-                    conv_norm=config.conv_norm,
+                    image_size=dataset.frames["front"].shape[1], image_grid=m.image_grid,
+                    channels=m.channels, proprio_dim=proprio_dim, width=m.width,
+                    num_layers=m.num_layers, num_heads=m.num_heads,
+                    num_action_queries=m.num_action_queries, film=m.film,
+                    keypoints=m.keypoints, pooling=m.pooling, aq_readout=m.aq_readout,
+                    conv_norm=m.conv_norm,
                     proprio_mean=tuple(proprio_mean), proprio_std=tuple(proprio_std))
-    expert = ExpertConfig(T=config.T, D=dataset.actions.shape[1], width=config.width, num_heads=config.num_heads,
-                          num_layers=config.num_layers, cond_width=config.width, layer_aligned=config.layer_aligned,
-                          aq_summary=config.aq_summary, aux_regression=config.aux_weight > 0, num_aq=config.num_action_queries + (1 if proprio_dim else 0))
-    if config.head == "tsmask":
+    D = dataset.actions.shape[1]
+    if m.head == "tsmask":
+        expert = ExpertConfig(T=m.T, D=D, width=m.width, num_heads=m.num_heads, num_layers=m.num_layers,
+                              cond_width=m.width, layer_aligned=m.layer_aligned, aq_summary=m.aq_summary,
+                              aux_regression=config.loss.aux_weight > 0,
+                              num_aq=m.num_action_queries + (1 if proprio_dim else 0))
         model = build_model(vlm, expert)
     else:
-        model = BaselineModel(LiteVLM(vlm), HeadConfig(config.head, config.T, dataset.actions.shape[1], config.width,
-                                                       config.num_layers, config.num_heads))
-    return TSMaskPolicy(model, dataset.normalizer, dataset.words, num_iters=config.num_iters, execute=config.execute)
+        model = BaselineModel(LiteVLM(vlm), HeadConfig(m.head, m.T, D, m.width, m.num_layers, m.num_heads))
+    return TSMaskPolicy(model, dataset.normalizer, dataset.words, **dataclasses.asdict(config.decoding))
 
 
 @torch.no_grad()
 def validation_metrics(policy: TSMaskPolicy, dataset: DemonstrationDataset, windows: int, seed: int = 0) -> dict:
-    """Greedy ReMask decoding on held-out windows: action MAE in normalised units, exact tokens and
-    tokens within 2 bins, over valid (unpadded) steps."""
+    """Greedy ReMask decoding (temperature 1, whatever the policy's sampling settings) on held-out
+    windows: action MAE in normalised units, exact tokens and tokens within 2 bins, over valid
+    (unpadded) steps."""
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(dataset), size=min(windows, len(dataset)), replace=False)
     batch = dataset.batch(np.sort(idx))
     policy.model.eval()
-    tokens = policy.predict_tokens(batch, greedy=True)
+    tokens = policy.model.decode(dict(batch), num_iters=policy.num_iters, cached=True, greedy=True)
     valid = batch["valid"][..., None].expand_as(tokens)
     decoded = policy.tokenizer.decode(tokens)
     error = (decoded - batch["actions"]).abs()
@@ -237,15 +170,19 @@ def _state_tensors(policy: TSMaskPolicy, optimizer: torch.optim.Optimizer, gener
     return tensors
 
 
+def _changed_fields(saved: dict, config: TrainConfig) -> set[str]:
+    """The flags in which ``saved`` (a run's stored config) differs from ``config``, ``out`` aside;
+    a field added after the run was saved counts as its default."""
+    before, now = TrainConfig.from_dict(saved).flat(), config.flat()
+    return {k for k in now if k != "out" and before[k] != now[k]}
+
+
 def _restore(path: Path, policy: TSMaskPolicy, optimizer: torch.optim.Optimizer, generator: torch.Generator,
              config: TrainConfig) -> dict:
     tensors, meta = load_checkpoint(path)
     if meta.get("kind") != "train_state":
         raise ValueError(f"{path} is not a training state (kind {meta.get('kind')!r})")
-    defaults = asdict(TrainConfig())            # a field added after the run was saved counts as its default
-    saved = {**defaults, **{k: v for k, v in meta["config"].items() if k != "out"}}
-    now = {k: v for k, v in asdict(config).items() if k != "out"}
-    differ = {k for k in now if saved.get(k) != now[k]}
+    differ = _changed_fields(meta["config"], config)
     if differ:
         raise ValueError(f"{path} was written by a run with a different config ({sorted(differ)}); "
                          f"use another --out or delete it to start afresh")
@@ -274,8 +211,8 @@ def train(config: TrainConfig, progress: bool = True, stop_after: int | None = N
     """Train (or resume) the run in ``config.out``; returns the policy.
 
     ``stop_after`` ends this call after that many steps in total, as a kill would (used to test
-    resuming); ``policy.safetensors`` is written only when ``config.steps`` are done. A second process
-    training the same folder waits for the first (a file lock), then resumes from what it left.
+    resuming); ``policy.safetensors`` is written only when ``config.optim.steps`` are done. A second
+    process training the same folder waits for the first (a file lock), then resumes from what it left.
     """
     config.validate()
     out = Path(config.out)
@@ -295,13 +232,13 @@ class _LossModule(torch.nn.Module):
         self.model, self.config = model, config
 
     def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
-        c = self.config
-        if c.head != "tsmask":
+        c = self.config.loss
+        if self.config.model.head != "tsmask":
             return self.model.loss(batch, batch["tokens"], batch["actions"], batch["valid"], c.label_smoothing,
                                    c.bin_sigma)
-        return self.model.loss(batch, batch["tokens"], mask_scheme=c.mask_scheme, lam=c.lam, num_iters=c.num_iters,
-                               valid=batch["valid"], generator=generator, label_smoothing=c.label_smoothing,
-                               actions=batch["actions"], aux_weight=c.aux_weight,
+        return self.model.loss(batch, batch["tokens"], mask_scheme=c.mask_scheme, lam=c.lam,
+                               num_iters=self.config.decoding.num_iters, valid=batch["valid"], generator=generator,
+                               label_smoothing=c.label_smoothing, actions=batch["actions"], aux_weight=c.aux_weight,
                                bin_sigma=c.bin_sigma)
 
 
@@ -327,93 +264,147 @@ def parameter_checksums(model: torch.nn.Module, world: int) -> list[float]:
     return [g.item() for g in gathered]
 
 
+def make_optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with weight decay on matrices only, not on norms, biases and embeddings."""
+    decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and "embedding" not in n]
+    no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "embedding" not in n)]
+    return torch.optim.AdamW([{"params": decay, "weight_decay": config.optim.weight_decay},
+                              {"params": no_decay, "weight_decay": 0.0}], lr=config.optim.lr, betas=(0.9, 0.99),
+                             foreach=True)
+
+
+@dataclass
+class _Run:
+    """What one training process holds: data, model, optimiser, random generators, progress."""
+
+    config: TrainConfig
+    rank: int
+    world: int
+    device: torch.device
+    train_set: DemonstrationDataset
+    val_set: DemonstrationDataset | None
+    policy: TSMaskPolicy
+    runner: torch.nn.Module
+    sampler: WindowSampler
+    optimizer: torch.optim.Optimizer
+    generator: torch.Generator      # picks the (global) batch; the only generator with one process
+    local: torch.Generator          # this process's augmentation and masks
+    step: int = 0
+    elapsed: float = 0.0            # training seconds before this process started (a resumed run)
+    log: list[dict] = dataclasses.field(default_factory=list)
+
+
+def _set_up(config: TrainConfig) -> _Run:
+    """Distributed set-up, data, a fresh policy and optimiser, and the random generators."""
+    rank, world, device = _init_distributed()
+    train_set, val_set = split_datasets(config)
+    policy = make_policy(config, train_set)
+    model = policy.model.to(device)
+    runner = _LossModule(model, config)
+    if world > 1:
+        runner = torch.nn.parallel.DistributedDataParallel(runner, device_ids=[device.index] if device.type == "cuda" else None)
+    generator = torch.Generator().manual_seed(config.seed)
+    # one process: one generator for everything (so a resume is exact); several: the shared generator picks
+    # the global batch (each process takes its slice), a per-process one draws augmentation and masks
+    local = generator if world == 1 else torch.Generator().manual_seed(config.seed * 1000 + rank + 1)
+    return _Run(config, rank, world, device, train_set, val_set, policy, runner,
+                WindowSampler(train_set, config.data.task_weights), make_optimizer(model, config), generator, local)
+
+
+def _training_step(run: _Run) -> dict[str, float]:
+    """One optimiser step on a fresh batch: learning rate, batch, augmentation, loss, clipped update."""
+    config, bs = run.config, run.config.optim.batch_size
+    lr = learning_rate(config, run.step)
+    for group in run.optimizer.param_groups:
+        group["lr"] = lr
+    idx = run.sampler(bs * run.world, run.generator)
+    batch = run.train_set.batch(idx[run.rank * bs:(run.rank + 1) * bs].numpy())
+    for cam in CAMERAS:
+        batch[cam] = random_shift(batch[cam], config.data.augment_shift, run.local)
+    losses = run.runner({k: v.to(run.device) for k, v in batch.items()}, run.local)
+    run.optimizer.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    torch.nn.utils.clip_grad_norm_(run.policy.model.parameters(), config.optim.grad_clip)
+    run.optimizer.step()
+    run.step += 1
+    return {"lr": lr, **{k: v.item() for k, v in losses.items() if k.endswith("loss")}}
+
+
+def _log_row(run: _Run, window: dict[str, list[float]], lr: float, seconds: float) -> dict:
+    """The log row of the steps in ``window``; with held-out metrics at evaluation steps (rank 0)."""
+    c = run.config
+    row = {"step": run.step, "lr": lr, **{k: float(np.mean(v)) for k, v in window.items()},
+           "elapsed_s": round(seconds, 2)}
+    if run.rank == 0 and run.val_set is not None and (run.step % c.eval_every == 0 or run.step == c.optim.steps):
+        row.update(validation_metrics(run.policy, run.val_set, c.data.val_windows, c.seed))
+        run.policy.model.train()
+    return row
+
+
+def _save_state(run: _Run, state_path: Path, log_path: Path) -> None:
+    """Weights, AdamW moments, the generator and the step (atomically), and the log so far."""
+    meta = {"kind": "train_state", "step": run.step, "elapsed_s": run.elapsed, "config": run.config.to_dict()}
+    save_checkpoint(state_path, _state_tensors(run.policy, run.optimizer, run.generator), meta)
+    _write_log(log_path, run.log)
+
+
+def _finish(run: _Run, out: Path, command: str | None, version: str) -> None:
+    """Check the processes agree, then (rank 0, all steps done) write ``policy.safetensors``."""
+    if run.world > 1:
+        checksums = parameter_checksums(run.policy.model, run.world)
+        if run.rank == 0:
+            write_json_atomic(out / "sync.json", {"world_size": run.world, "step": run.step, "checksums": checksums})
+        if len(set(checksums)) != 1:
+            raise RuntimeError(f"processes out of sync after {run.step} steps: parameter sums {checksums}")
+    if run.step >= run.config.optim.steps and run.rank == 0:
+        info = {"config": run.config.to_dict(), "steps": run.step, "wall_s": round(run.elapsed, 1),
+                "torch_threads": torch.get_num_threads(), "processes": run.world,
+                "train_windows": len(run.train_set), "train_episodes": len(run.train_set.episodes),
+                "final": run.log[-1] if run.log else {},
+                "command": command or "python -m tsmask_lite.train", "code_version": version}
+        run.policy.save(out / "policy.safetensors", training=info)
+    if run.world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+
+
 def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: int | None,
                   command: str | None) -> TSMaskPolicy:
     if config.threads:
         torch.set_num_threads(config.threads)
     version = code_version()                  # the code that starts the run (later commits may land before it ends)
-    rank, world, device = _init_distributed()
-    train_set, val_set = split_datasets(config)
-    policy = make_policy(config, train_set)
-    sampler = WindowSampler(train_set, config.task_weights)
-    model = policy.model.to(device)
-    runner = _LossModule(model, config)
-    if world > 1:
-        runner = torch.nn.parallel.DistributedDataParallel(runner, device_ids=[device.index] if device.type == "cuda" else None)
-    decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and "embedding" not in n]
-    no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "embedding" not in n)]
-    # weight decay on matrices only, not on norms, biases and embeddings
-    optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": config.weight_decay},
-                                   {"params": no_decay, "weight_decay": 0.0}], lr=config.lr, betas=(0.9, 0.99), foreach=True)
-    generator = torch.Generator().manual_seed(config.seed)
-    # one process: one generator for everything (so a resume is exact); several: the shared generator picks
-    # the global batch (each process takes its slice), a per-process one draws augmentation and masks
-    local = generator if world == 1 else torch.Generator().manual_seed(config.seed * 1000 + rank + 1)
+    run = _set_up(config)
     state_path, log_path = out / "state.safetensors", out / "log.jsonl"
-    step, elapsed, log = 0, 0.0, []
     if state_path.exists():
-        meta = _restore(state_path, policy, optimizer, generator, config)
-        step, elapsed = meta["step"], meta["elapsed_s"]
-        log = [r for r in read_log(log_path) if r["step"] <= step] if log_path.exists() else []
-    elif rank == 0:
-        write_json_atomic(out / "config.json", asdict(config))
-    end = config.steps if stop_after is None else min(config.steps, stop_after)
-    bar = tqdm(total=config.steps, initial=step, desc="train", disable=not progress or rank != 0)
+        meta = _restore(state_path, run.policy, run.optimizer, run.generator, config)
+        run.step, run.elapsed = meta["step"], meta["elapsed_s"]
+        run.log = [r for r in read_log(log_path) if r["step"] <= run.step] if log_path.exists() else []
+    elif run.rank == 0:
+        write_json_atomic(out / "config.json", config.to_dict())
+    steps = config.optim.steps
+    end = steps if stop_after is None else min(steps, stop_after)
+    bar = tqdm(total=steps, initial=run.step, desc="train", disable=not progress or run.rank != 0)
     window: dict[str, list[float]] = {}
     tick = time.perf_counter()
-    model.train()
-    while step < end:
-        lr = learning_rate(config, step)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        idx = sampler(config.batch_size * world, generator)
-        batch = train_set.batch(idx[rank * config.batch_size:(rank + 1) * config.batch_size].numpy())
-        for cam in CAMERAS:
-            batch[cam] = random_shift(batch[cam], config.augment_shift, local)
-        losses = runner({k: v.to(device) for k, v in batch.items()}, local)
-        optimizer.zero_grad(set_to_none=True)
-        losses["loss"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        optimizer.step()
-        step += 1
+    run.policy.model.train()
+    while run.step < end:
+        losses = _training_step(run)
+        lr = losses.pop("lr")
         bar.update()
         for key, value in losses.items():
-            if key.endswith("loss"):
-                window.setdefault(key, []).append(value.item())
-        if step % config.log_every == 0 or step == end:
-            now = time.perf_counter()
-            row = {"step": step, "lr": lr, **{k: float(np.mean(v)) for k, v in window.items()},
-                   "elapsed_s": round(elapsed + now - tick, 2)}
-            if rank == 0 and val_set is not None and (step % config.eval_every == 0 or step == config.steps):
-                row.update(validation_metrics(policy, val_set, config.val_windows, config.seed))
-                model.train()
-            log.append(row)
-            bar.set_postfix(loss=f"{row['loss']:.3f}")
+            window.setdefault(key, []).append(value)
+        if run.step % config.log_every == 0 or run.step == end:
+            run.log.append(_log_row(run, window, lr, run.elapsed + time.perf_counter() - tick))
+            bar.set_postfix(loss=f"{run.log[-1]['loss']:.3f}")
             window = {k: [] for k in window}
-        if rank == 0 and (step % config.checkpoint_every == 0 or step == end):
+        if run.rank == 0 and (run.step % config.checkpoint_every == 0 or run.step == end):
             now = time.perf_counter()
-            elapsed, tick = elapsed + now - tick, now
-            meta = {"kind": "train_state", "step": step, "elapsed_s": elapsed, "config": asdict(config)}
-            save_checkpoint(state_path, _state_tensors(policy, optimizer, generator), meta)
-            _write_log(log_path, log)
+            run.elapsed, tick = run.elapsed + now - tick, now
+            _save_state(run, state_path, log_path)
     bar.close()
-    model.eval()
-    if world > 1:
-        checksums = parameter_checksums(model, world)
-        if rank == 0:
-            write_json_atomic(out / "sync.json", {"world_size": world, "step": step, "checksums": checksums})
-        if len(set(checksums)) != 1:
-            raise RuntimeError(f"processes out of sync after {step} steps: parameter sums {checksums}")
-    if step >= config.steps and rank == 0:
-        info = {"config": asdict(config), "steps": step, "wall_s": round(elapsed, 1),
-                "torch_threads": torch.get_num_threads(), "processes": world, "train_windows": len(train_set),
-                "train_episodes": len(train_set.episodes), "final": log[-1] if log else {},
-                "command": command or "python -m tsmask_lite.train", "code_version": version}
-        policy.save(out / "policy.safetensors", training=info)
-    if world > 1:
-        dist.barrier()
-        dist.destroy_process_group()
-    return policy
+    run.policy.model.eval()
+    _finish(run, out, command, version)
+    return run.policy
 
 
 def _parse_bool(text: str) -> bool:
@@ -424,23 +415,35 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+def _flag_fields() -> dict[str, dataclasses.Field]:
+    """Flag name -> the dataclass field it sets."""
+    return {flag: next(f for f in dataclasses.fields(TrainConfig if group is None else GROUPS[group]) if f.name == name)
+            for flag, (group, name) in leaf_owners().items()}
+
+
 def parse_config(argv: list[str] | None = None) -> TrainConfig:
-    """``TrainConfig`` from ``--config FILE`` (optional) overridden by one flag per field."""
+    """``TrainConfig`` from ``--config FILE`` (optional; a recipe's ``"train"`` section) overridden by
+    one flag per leaf field."""
     parser = argparse.ArgumentParser(prog="python -m tsmask_lite.train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", type=Path, default=None, help="JSON file of TrainConfig fields")
-    for field in dataclasses.fields(TrainConfig):
+    parser.add_argument("--config", type=Path, default=None,
+                        help="recipe JSON (e.g. configs/policy.json): its 'train' section, nested like TrainConfig")
+    for flag, f in _flag_fields().items():
         kind = {bool: _parse_bool, "bool": _parse_bool, int: int, "int": int, float: float, "float": float}.get(
-            field.type, str)
-        parser.add_argument("--" + field.name.replace("_", "-"), dest=field.name, type=kind, default=None,
-                            help=f"default {field.default}")
+            f.type, str)
+        parser.add_argument("--" + flag.replace("_", "-"), dest=flag, type=kind, default=None,
+                            help=f"default {f.default}")
     args = parser.parse_args(argv)
-    values: dict[str, Any] = json.loads(args.config.read_text()) if args.config else {}
-    unknown = set(values) - {f.name for f in dataclasses.fields(TrainConfig)}
-    if unknown:
-        parser.error(f"{args.config}: unknown config field(s) {sorted(unknown)}")
-    values.update({k: v for k, v in vars(args).items() if k != "config" and v is not None})
-    config = TrainConfig(**values)
+    try:
+        values = (train_config_from_file(args.config) if args.config else TrainConfig()).to_dict()
+    except (OSError, ValueError) as exc:
+        parser.error(str(exc))
+    owners = leaf_owners()
+    for flag, value in vars(args).items():
+        if flag != "config" and value is not None:
+            group, name = owners[flag]
+            (values if group is None else values[group])[name] = value
+    config = TrainConfig.from_dict(values)
     try:
         config.validate()
     except ValueError as exc:

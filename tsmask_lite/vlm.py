@@ -75,9 +75,9 @@ class VLMConfig:
     cameras: tuple[str, ...] = ("front", "wrist")
     image_size: int = 64
     image_grid: int = 2            # patch tokens per camera: image_grid ** 2
-    channels: int = 32
+    channels: int = 16
     proprio_dim: int = 0           # 0: no proprioception token
-    width: int = 128
+    width: int = 64
     num_layers: int = 3
     num_heads: int = 4
     num_action_queries: int = 4
@@ -98,7 +98,7 @@ class VLMConfig:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict) -> "VLMConfig":
+    def from_dict(cls, data: dict) -> VLMConfig:
         """Inverse of ``to_dict``. Configs saved before ``pooling`` existed used average pooling, and
         those saved before ``conv_norm`` had no normalisation in the image encoder."""
         tuples = {k: tuple(data[k]) for k in ("cameras", "proprio_mean", "proprio_std") if k in data}

@@ -1,8 +1,10 @@
 """Same-run A/B of the shipped recipe's training step: before (per-token Gaussian soft targets, for-loop AdamW, as in
-commit e0e1627) and after (cached table, foreach AdamW). One-off measurement kept with its results: run from the
-repository root, `.venv/bin/python data/results/train_step_ab/measure.py ROUNDS STEPS_PER_ROUND`. run_1-3.json (`6 10`) came from an
-earlier form of this script with its own alternation loop (3 warm-up steps per variant, per-round times kept); it now
-calls `tsmask_lite.timing.interleaved_median_ms` for the same alternation."""
+commit e0e1627) and after (cached table, foreach AdamW). One-off measurement; its results are
+data/results/train_step_ab/run_1-3.json. Run from the repository root:
+`.venv/bin/python tools/train_step_ab.py ROUNDS STEPS_PER_ROUND` (prints the JSON). run_1-3.json (`6 10`, whose
+"command" fields name this script's earlier path, data/results/train_step_ab/measure.py) came from an earlier
+form of this script with its own alternation loop (3 warm-up steps per variant, per-round times kept); it now calls
+`tsmask_lite.timing.interleaved_median_ms` for the same alternation."""
 import json, sys
 import torch
 import tsmask_lite.losses as L
@@ -42,5 +44,5 @@ rounds, per = int(sys.argv[1]), int(sys.argv[2])
 timed = interleaved_median_ms({name: lambda name=name: [step(name) for _ in range(per)] for name in variants}, rounds, 3, 2)
 out = {k: {"median_ms_per_step": v["median"] / per} for k, v in timed.items()}
 out["after_over_before"] = out["after"]["median_ms_per_step"] / out["before"]["median_ms_per_step"]
-out["command"] = "python data/results/train_step_ab/measure.py " + " ".join(sys.argv[1:])
+out["command"] = "python tools/train_step_ab.py " + " ".join(sys.argv[1:])
 print(json.dumps(out, indent=1))
