@@ -1,7 +1,7 @@
 # The course's two entry points (README quick start):
 #   make course   set up .venv (CPU torch pinned, the package editable) and open JupyterLab
-#   make test     set up the same way and run the unit tests and every notebook (fast mode)
-# Other targets: setup (only install), html (executed HTML copies in build/html), clean.
+#   make test     set up the same way, lint (ruff), then run the unit tests and every notebook (fast mode)
+# Other targets: setup (only install), lint (only ruff), html (executed HTML copies in build/html), clean.
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -21,10 +21,12 @@ export MUJOCO_GL
 
 # Pytest over the unit tests and the notebooks; nbval runs each notebook top to bottom.
 PYTEST_ARGS := tests notebooks --nbval-lax --nbval-current-env
+# Ruff (configured in pyproject.toml) over the package, the tests and the notebooks (it reads .ipynb).
+LINT_PATHS := tsmask_lite tests notebooks
 # Extra JupyterLab arguments for `make course`, e.g. JUPYTER_ARGS=--ip=0.0.0.0 in a container.
 JUPYTER_ARGS ?=
 
-.PHONY: setup course test html clean
+.PHONY: setup course lint test html clean
 
 setup: $(VENV)/.installed
 
@@ -43,7 +45,10 @@ $(VENV)/.installed: pyproject.toml Makefile
 course: setup
 	$(BIN)/python -m tsmask_lite.course --notebooks notebooks $(JUPYTER_ARGS)
 
-test: setup
+lint: setup
+	$(BIN)/ruff check $(LINT_PATHS)
+
+test: lint
 	TSMASK_FAST=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
 
 html: setup

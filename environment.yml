@@ -28,5 +28,6 @@ dependencies:
       - pyyaml>=6.0
       - packaging>=23.0
       - zstandard>=0.22
+      - ruff>=0.17.5,<0.18
       - transformers>=4.40
       - -e .

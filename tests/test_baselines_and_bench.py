@@ -5,11 +5,10 @@ import json
 import torch
 
 from helpers import tiny_batch, tiny_model
+from test_policy_and_train import tiny_config
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.bench import CONTROL_TIMESTEP, main
 from tsmask_lite.train import train
-
-from test_policy_and_train import tiny_config
 
 
 def backbone_and_heads():

@@ -7,14 +7,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from test_policy_and_train import tiny_config
 from tsmask_lite.collect import episode_seed
 from tsmask_lite.data import load_episode
 from tsmask_lite.envs import list_tasks
-from tsmask_lite.evaluate import (chunk_path, evaluation_seed, first_episodes, main, paired_comparison, summarise,
-                                  wilson_interval)
+from tsmask_lite.evaluate import (
+    chunk_path,
+    evaluation_seed,
+    first_episodes,
+    main,
+    paired_comparison,
+    summarise,
+    wilson_interval,
+)
 from tsmask_lite.train import train
-
-from test_policy_and_train import tiny_config
 
 
 def test_wilson_interval_matches_known_values():

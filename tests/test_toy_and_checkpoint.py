@@ -7,8 +7,15 @@ import torch
 
 from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.timing import interleaved_median_ms, median_ms
-from tsmask_lite.toy_task import (TOY_INSTRUCTIONS, ToyTrajectoryTask, evaluate_toy_model, load_toy_model,
-                                  make_toy_model, save_toy_model, train_toy_model)
+from tsmask_lite.toy_task import (
+    TOY_INSTRUCTIONS,
+    ToyTrajectoryTask,
+    evaluate_toy_model,
+    load_toy_model,
+    make_toy_model,
+    save_toy_model,
+    train_toy_model,
+)
 
 
 def test_checkpoint_round_trip_and_errors(tmp_path):

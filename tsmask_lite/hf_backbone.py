@@ -44,7 +44,7 @@ class HFCausalLMBackbone(nn.Module):
         self.register_buffer("aq_index", torch.arange(n_task, n_total), persistent=False)
 
     @classmethod
-    def from_pretrained(cls, name: str, **kwargs) -> "HFCausalLMBackbone":
+    def from_pretrained(cls, name: str, **kwargs) -> HFCausalLMBackbone:
         """Load ``name`` (for example ``"Qwen/Qwen2.5-0.5B"``) with ``transformers`` and wrap it."""
         from transformers import AutoModelForCausalLM
 

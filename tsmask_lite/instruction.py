@@ -40,7 +40,7 @@ class WordTokenizer:
         self.max_len = max_len
 
     @classmethod
-    def from_texts(cls, texts: Iterable[str], max_len: int | None = None) -> "WordTokenizer":
+    def from_texts(cls, texts: Iterable[str], max_len: int | None = None) -> WordTokenizer:
         """Build the vocabulary from example instructions (sorted, so it does not depend on order)."""
         split = [split_words(t) for t in texts]
         if not split:
@@ -80,7 +80,7 @@ class WordTokenizer:
         return {"words": self.vocabulary[2:], "max_len": self.max_len}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "WordTokenizer":
+    def from_dict(cls, data: dict[str, Any]) -> WordTokenizer:
         """Inverse of ``to_dict``."""
         missing = [k for k in ("words", "max_len") if k not in data]
         if missing:

@@ -120,7 +120,7 @@ class TSMaskPolicy:
         return save_checkpoint(path, self.model.state_dict(), metadata)
 
     @classmethod
-    def load(cls, path: str | Path, **decoding: Any) -> tuple["TSMaskPolicy", dict]:
+    def load(cls, path: str | Path, **decoding: Any) -> tuple[TSMaskPolicy, dict]:
         """Rebuild a saved policy; keyword arguments override its decoding settings. Returns
         (policy, metadata)."""
         state, meta = load_checkpoint(path)

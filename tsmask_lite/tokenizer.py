@@ -83,7 +83,7 @@ class ActionNormalizer:
         return self.low.size
 
     @classmethod
-    def fit(cls, actions: np.ndarray | torch.Tensor, method: str = "quantile") -> "ActionNormalizer":
+    def fit(cls, actions: np.ndarray | torch.Tensor, method: str = "quantile") -> ActionNormalizer:
         """Fit statistics on ``actions`` of shape (..., D): every leading axis is pooled."""
         _check_float_array(actions, "actions")
         data = actions.detach().cpu().numpy() if isinstance(actions, torch.Tensor) else actions
@@ -132,7 +132,7 @@ class ActionNormalizer:
         return {"method": self.method, "low": self.low.tolist(), "high": self.high.tolist()}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ActionNormalizer":
+    def from_dict(cls, data: dict[str, Any]) -> ActionNormalizer:
         """Inverse of ``to_dict``; a missing or malformed field is an error naming it."""
         if not isinstance(data, dict):
             raise TypeError(f"normaliser statistics must be a dict, got {type(data).__name__}")

@@ -48,7 +48,7 @@ class ToyBatch:
     family: torch.Tensor
     modes: torch.Tensor
 
-    def subset(self, select: torch.Tensor) -> "ToyBatch":
+    def subset(self, select: torch.Tensor) -> ToyBatch:
         """The samples picked by a bool (B,) tensor or an index tensor."""
         return ToyBatch({k: v[select] for k, v in self.inputs.items()}, self.actions[select], self.tokens[select],
                         self.family[select], self.modes[select])

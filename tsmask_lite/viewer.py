@@ -96,7 +96,7 @@ class RolloutViewer:
 
     @classmethod
     def from_policy(cls, checkpoint: str | Path, task: str, seeds: Sequence[int], out: str | Path,
-                    host: str = "127.0.0.1", port: int = 8080) -> "RolloutViewer":
+                    host: str = "127.0.0.1", port: int = 8080) -> RolloutViewer:
         """Run the policy in ``checkpoint`` on ``task`` at each layout seed, save the rollouts under
         ``out`` and open them, each step showing the action chunk the policy had predicted."""
         from tsmask_lite.evaluate import run_episodes, save_rollout

@@ -19,8 +19,7 @@ from dm_env import specs
 
 from tsmask_lite.envs.arena import TableArena
 from tsmask_lite.envs.camera import CachedCamera
-from tsmask_lite.envs.props import (BIN_HALF, BIN_WALL, CUBE_HALF, PLATE_HALF_HEIGHT, PLATE_RADIUS, Bin, Cube,
-                                    Plate)
+from tsmask_lite.envs.props import BIN_HALF, BIN_WALL, CUBE_HALF, PLATE_HALF_HEIGHT, PLATE_RADIUS, Bin, Cube, Plate
 from tsmask_lite.envs.robot import HOME, WORKSPACE_HIGH, WORKSPACE_LOW, GantryGripper
 
 CONTROL_TIMESTEP = 0.05
