@@ -30,6 +30,7 @@ from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.expert import ActionExpert, ExpertConfig
 from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel
+from tsmask_lite.recipe import parse_with_recipe
 from tsmask_lite.tokenizer import UniformActionTokenizer
 from tsmask_lite.vlm import LiteVLM, VLMConfig
 
@@ -181,7 +182,8 @@ def load_toy_model(path: str | Path) -> tuple[TSMaskModel, ToyTrajectoryTask, di
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Train one toy variant and save it: ``python -m tsmask_lite.toy_task --variant 2d --out PATH``."""
+    """Train one toy variant and save it: ``python -m tsmask_lite.toy_task --config configs/toy_2d.json``
+    (or ``--variant 2d --out PATH``)."""
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--variant", choices=sorted(TOY_VARIANTS), default="2d")
     parser.add_argument("--steps", type=int, default=3000)
@@ -189,8 +191,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--out", type=Path, required=True)
-    args = parser.parse_args(argv)
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--config", type=Path, default=None,
+                        help="recipe JSON (configs/toy_VARIANT.json): its 'toy' section sets the defaults")
+    args = parse_with_recipe(parser, argv, "toy")
+    if args.out is None:
+        parser.error("give --out PATH or a --config whose toy section names out")
     if args.threads:
         torch.set_num_threads(args.threads)
     task = ToyTrajectoryTask()

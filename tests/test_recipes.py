@@ -1,0 +1,119 @@
+"""Recipes are files: every shipped checkpoint's header comes from a file in configs/, and the
+commands read those files."""
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from tsmask_lite.checkpoint import load_checkpoint
+from tsmask_lite.config import TrainConfig, leaf_owners, train_config_from_file
+from tsmask_lite.recipe import load_recipe
+
+CONFIGS = Path("configs")
+POLICY_RECIPE = CONFIGS / "policy.json"
+SHIPPED = Path("data/checkpoints/policy/tsmask_policy.safetensors")
+TOY_VARIANTS = ("2d", "2d_no_unroll", "1d", "1d_matched")
+# fields of the model configs that come from the data a run trains on, not from its recipe
+DATA_DERIVED_VLM = {"vocab_size", "max_words", "proprio_mean", "proprio_std"}
+
+
+def test_every_config_file_is_a_json_object_with_known_sections():
+    files = sorted(CONFIGS.glob("*.json"))
+    assert {f.name for f in files} >= {"policy.json", *(f"toy_{v}.json" for v in TOY_VARIANTS)}
+    for path in files:
+        sections = set(load_recipe(path)) - {"description", "decoding_chosen_on_validation"}
+        assert sections and sections <= {"collect", "train", "toy"}, (path, sections)
+
+
+def test_flag_names_are_unique_and_the_flat_form_round_trips():
+    owners = leaf_owners()
+    assert owners["data"] == ("data", "path") and owners["temperature"] == ("decoding", "temperature")
+    config = train_config_from_file(POLICY_RECIPE)
+    assert TrainConfig.from_dict(config.flat()) == config == TrainConfig.from_dict(config.to_dict())
+    with pytest.raises(ValueError, match="unknown config field 'stpes'"):
+        TrainConfig.from_dict({"stpes": 3})
+    with pytest.raises(ValueError, match="unknown optim config field"):
+        TrainConfig.from_dict({"optim": {"stpes": 3}})
+
+
+def test_model_sizes_have_one_default():
+    from tsmask_lite.config import ModelConfig
+    from tsmask_lite.expert import ExpertConfig
+    from tsmask_lite.vlm import VLMConfig
+
+    model, vlm, expert = ModelConfig(), VLMConfig(vocab_size=4), ExpertConfig()
+    for name in ("width", "num_layers", "num_heads", "channels", "image_grid", "num_action_queries", "film",
+                 "pooling", "conv_norm", "keypoints"):
+        assert getattr(model, name) == getattr(vlm, name), name
+    assert (model.width, model.T, model.layer_aligned) == (expert.width, expert.T, expert.layer_aligned)
+    assert expert.cond_width == vlm.width
+
+
+def test_the_shipped_policy_header_is_configs_policy_json():
+    recipe = train_config_from_file(POLICY_RECIPE)
+    _, meta = load_checkpoint(SHIPPED)
+    trained_with = TrainConfig.from_dict(meta["training"]["config"])
+    assert trained_with.override(out=recipe.out) == recipe
+    assert meta["decoding"] == dataclasses.asdict(recipe.decoding)
+    assert (recipe.decoding.execute, recipe.decoding.temperature) == (2, 2.0)
+
+
+def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):
+    from tsmask_lite.train import train
+
+    recipe = train_config_from_file(POLICY_RECIPE)
+    short = {"data": "data/sample", "out": str(tmp_path / "run"), "steps": 2, "warmup_steps": 1, "batch_size": 8,
+             "val_episodes_per_task": 0, "task_weights": "", "log_every": 1, "eval_every": 2,
+             "checkpoint_every": 2, "threads": 1}
+    train(recipe.override(**short), progress=False)
+    _, written = load_checkpoint(tmp_path / "run" / "policy.safetensors")
+    _, shipped = load_checkpoint(SHIPPED)
+    assert written["decoding"] == shipped["decoding"]
+    assert written["expert"] == shipped["expert"]
+    assert {k: v for k, v in written["vlm"].items() if k not in DATA_DERIVED_VLM} == \
+        {k: v for k, v in shipped["vlm"].items() if k not in DATA_DERIVED_VLM}
+    config = TrainConfig.from_dict(written["training"]["config"]).flat()
+    assert {k: v for k, v in config.items() if k not in short} == \
+        {k: v for k, v in recipe.flat().items() if k not in short}
+
+
+def test_collect_reads_the_recipe_collect_section(monkeypatch):
+    import tsmask_lite.collect as collect
+
+    seen = {}
+
+    def fake_collect(out, tasks, episodes, seed, noise, image_size, workers, post_success_steps):
+        seen.update(out=str(out), episodes_per_task=episodes, seed=seed, noise=noise, image_size=image_size,
+                    workers=workers, post_success_steps=post_success_steps)
+        return {"episodes": []}
+
+    monkeypatch.setattr(collect, "collect", fake_collect)
+    monkeypatch.setattr(collect, "configure_rendering", lambda: "egl")
+    collect.main(["--config", str(POLICY_RECIPE)])
+    assert seen == load_recipe(POLICY_RECIPE)["collect"]
+    collect.main(["--config", str(POLICY_RECIPE), "--episodes-per-task", "3"])      # a flag still wins
+    assert seen["episodes_per_task"] == 3
+
+
+@pytest.mark.parametrize("variant", TOY_VARIANTS)
+def test_each_toy_checkpoint_was_made_by_its_config(variant, monkeypatch):
+    import torch
+
+    import tsmask_lite.toy_task as toy
+
+    section = load_recipe(CONFIGS / f"toy_{variant}.json")["toy"]
+    _, meta = load_checkpoint(section["out"])
+    for key in ("variant", "steps", "batch_size", "lr", "seed"):
+        assert meta["training"][key] == section[key], key
+    shipped_state, _ = load_checkpoint(section["out"])
+    seen = {}
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: seen.update(threads=n))   # keep this process's threads
+    monkeypatch.setattr(toy, "train_toy_model", lambda model, task, steps, *a, **k: seen.update(model=model) or [0.0])
+    monkeypatch.setattr(toy, "save_toy_model", lambda path, model, task, info: seen.update(path=str(path), info=info))
+    toy.main(["--config", str(CONFIGS / f"toy_{variant}.json")])
+    assert seen["path"] == section["out"] and seen["threads"] == section["threads"]
+    assert {k: seen["info"][k] for k in ("variant", "steps", "batch_size", "lr", "seed")} == \
+        {k: section[k] for k in ("variant", "steps", "batch_size", "lr", "seed")}
+    built = seen["model"].state_dict()
+    assert {k: tuple(v.shape) for k, v in built.items()} == {k: tuple(v.shape) for k, v in shipped_state.items()}
