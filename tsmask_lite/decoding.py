@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import torch
 
+from tsmask_lite.masking import lowest_k
+
 REMASK_RULES = ("remask", "maskgit")
 
 
@@ -135,8 +137,7 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         confidence = torch.where(filled, confidence, torch.zeros_like(confidence))
         # re-mask the `still_masked` lowest-confidence tokens of Omega_i; kept tokens never come back
         ranked = torch.where(filled, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
-        order = ranked.argsort(dim=1, stable=True).argsort(dim=1, stable=True)
-        mask = (order < still_masked).view(batch, T, D) & filled
+        mask = lowest_k(ranked, still_masked).view(batch, T, D) & filled
         tokens = torch.where(mask, torch.full_like(tokens, mask_id), tokens)
         if return_history:
             history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence, logits.argmax(dim=-1)))

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from tsmask_lite.decoding import remask_gamma
+from tsmask_lite.masking import lowest_k
 
 
 def neighbour_targets(targets: torch.Tensor, num_bins: int, sigma: float) -> torch.Tensor:
@@ -89,8 +90,7 @@ def unroll_inputs(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tenso
         gamma = torch.tensor([remask_gamma(i / num_iters) for i in iteration.tolist()])
         keep_masked = torch.ceil(gamma * n_masked.cpu()).long().clamp(min=1).to(mask.device)
         ranked = torch.where(mask, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
-        order = ranked.argsort(dim=1, stable=True).argsort(dim=1, stable=True)
-        still_masked = (order < keep_masked[:, None]).view_as(mask) & mask
+        still_masked = lowest_k(ranked, keep_masked[:, None]).view_as(mask) & mask
         tokens = torch.where(mask, predicted, targets)
         tokens = torch.where(still_masked, torch.full_like(tokens, mask_id), tokens)
     return tokens, still_masked

@@ -67,10 +67,18 @@ def _round_half_up(x: torch.Tensor) -> torch.Tensor:
     return torch.floor(x + 0.5).long()
 
 
+def lowest_k(scores: torch.Tensor, k: torch.Tensor | int, stable: bool = True) -> torch.Tensor:
+    """True at the ``k`` lowest entries along the last axis of ``scores`` (a double argsort: each
+    entry's rank, compared with k). ``k`` is an int or a tensor that broadcasts against the ranks,
+    e.g. (batch, 1). With ``stable`` ties keep their order; the masks below draw uniform noise and
+    rank it with torch's default sort, as they always have, so a seed gives the same masks."""
+    ranks = scores.argsort(dim=-1, stable=stable).argsort(dim=-1, stable=stable)
+    return ranks < k
+
+
 def _choose_k(scores: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """Along the last axis of ``scores`` (uniform noise), mark the k lowest-ranked entries True."""
-    ranks = scores.argsort(dim=-1).argsort(dim=-1)
-    return ranks < k.view(-1, *([1] * (scores.dim() - 1)))
+    return lowest_k(scores, k.view(-1, *([1] * (scores.dim() - 1))), stable=False)
 
 
 def cosine_schedule(t: float | torch.Tensor) -> float | torch.Tensor:
