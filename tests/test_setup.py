@@ -87,10 +87,12 @@ def test_notebooks_follow_the_course_map():
 
 def test_ci_runs_the_readme_test_command():
     readme = (ROOT / "README.md").read_text()
-    quick = readme.split("## Quick start", 1)[1].split("\n## ", 1)[0]
-    commands = re.findall(r"```(?:bash|sh)?\n(.*?)```", quick, re.S)
-    lines = [line.strip() for block in commands for line in block.splitlines() if line.strip() and not line.startswith("#")]
-    assert len(lines) == 2, f"the quick start must be two commands, found {lines}"
+    section = re.search(r"^## (?:Quick start|Set up)\n(.*?)(?=^## |\Z)", readme, re.S | re.M)
+    assert section, "README needs a '## Quick start' (or '## Set up') section with the two commands"
+    commands = re.findall(r"```(?:bash|sh)?\n(.*?)```", section.group(1), re.S)
+    lines = [line.split("#", 1)[0].strip() for block in commands for line in block.splitlines()]
+    lines = [line for line in lines if line]
+    assert len(lines) == 2, f"the set-up section must be two commands, found {lines}"
     test_command = lines[1]
     ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert test_command in ci, f".ci/run must run the README's test command {test_command!r}"
@@ -128,8 +130,8 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.instruction": set(),
     "tsmask_lite.bridge": set(),
     "tsmask_lite.vlm": set(),
-    "tsmask_lite.decoding": set(),
-    "tsmask_lite.losses": {"tsmask_lite.decoding"},
+    "tsmask_lite.decoding": {"tsmask_lite.masking"},          # masking.lowest_k
+    "tsmask_lite.losses": {"tsmask_lite.decoding", "tsmask_lite.masking"},
     "tsmask_lite.expert": {"tsmask_lite.bridge", "tsmask_lite.vlm"},
     "tsmask_lite.model": {"tsmask_lite.decoding", "tsmask_lite.expert", "tsmask_lite.losses",
                           "tsmask_lite.masking", "tsmask_lite.vlm"},
@@ -149,23 +151,26 @@ ALLOWED_IMPORTS = {
                            "tsmask_lite.policy"},
     "tsmask_lite.data": {"tsmask_lite.instruction", "tsmask_lite.tokenizer"},
     "tsmask_lite.collect": {"tsmask_lite.atomic", "tsmask_lite.runtime", "tsmask_lite.envs", "tsmask_lite.envs.experts",
-                            "tsmask_lite.data", "tsmask_lite.tokenizer"},
+                            "tsmask_lite.data", "tsmask_lite.recipe", "tsmask_lite.tokenizer"},
     "tsmask_lite.policy": {"tsmask_lite.baselines", "tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
                            "tsmask_lite.model", "tsmask_lite.runtime", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
     "tsmask_lite.train": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.checkpoint", "tsmask_lite.data", "tsmask_lite.expert",
-                          "tsmask_lite.policy", "tsmask_lite.runtime", "tsmask_lite.vlm"},
+                          "tsmask_lite.config", "tsmask_lite.policy", "tsmask_lite.runtime", "tsmask_lite.vlm"},
     "tsmask_lite.evaluate": {"tsmask_lite.atomic", "tsmask_lite.collect", "tsmask_lite.envs", "tsmask_lite.envs.tasks",
                              "tsmask_lite.policy", "tsmask_lite.runtime"},
     "tsmask_lite.ablations": {"tsmask_lite.atomic", "tsmask_lite.envs", "tsmask_lite.evaluate", "tsmask_lite.runtime",
-                              "tsmask_lite.train"},
+                              "tsmask_lite.config", "tsmask_lite.train"},
     "tsmask_lite.baselines": {"tsmask_lite.losses", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
     "tsmask_lite.layout_check": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.model", "tsmask_lite.policy"},
-    "tsmask_lite.probe": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.train"},
-    "tsmask_lite.offline_metrics": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.policy", "tsmask_lite.train"},
+    "tsmask_lite.probe": {"tsmask_lite.atomic", "tsmask_lite.config", "tsmask_lite.data", "tsmask_lite.train"},
+    "tsmask_lite.offline_metrics": {"tsmask_lite.atomic", "tsmask_lite.config", "tsmask_lite.data", "tsmask_lite.policy",
+                                    "tsmask_lite.train"},
     "tsmask_lite.bench": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.policy", "tsmask_lite.timing"},
     "tsmask_lite.hf_backbone": {"tsmask_lite.vlm"},
     "tsmask_lite.toy_task": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
-                             "tsmask_lite.model", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
+                             "tsmask_lite.model", "tsmask_lite.recipe", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
+    "tsmask_lite.recipe": set(),                   # recipe files (configs/*.json) as argparse defaults
+    "tsmask_lite.config": {"tsmask_lite.baselines", "tsmask_lite.expert", "tsmask_lite.recipe", "tsmask_lite.vlm"},
 }
 
 
