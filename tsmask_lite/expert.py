@@ -9,7 +9,7 @@ block on the last VLM layer only: the ablation the paper's bridge argues against
 
 ``aq_summary=True`` (on in the training defaults, off in a bare ``ExpertConfig``; not in the paper) adds a linear read-out of the last layer's AQ
 stream to every action token's input embedding, a direct path that does not depend on attention
-learning to find the Action Queries (see README, "what the diagnostics found").
+learning to find the Action Queries (RESULTS.md, "Probes and single-task runs").
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@ demonstrations of ``--task`` this prints and writes:
   of 0.5 (0.5 is what a policy blind to the layout gets on average).
 
 ``python -m tsmask_lite.layout_check --checkpoint PATH [--task T] [--data DIR] [--json OUT]``.
-README ("Why the first policies were blind") quotes it for the old and the new checkpoints.
+RESULTS.md ("Layout check: why the first policies were blind") quotes it for the old and the new
+checkpoints (data/results/layout_check/).
 """
 
 from __future__ import annotations

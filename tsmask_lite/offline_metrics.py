@@ -4,7 +4,7 @@ Scores each ``--checkpoints`` policy with ``train.validation_metrics`` (greedy d
 demonstration windows that training and the ablations use) and adds the error of always predicting the
 training set's median action: the scale on which the ablation tables' errors are read (notebook 07).
 Offline error is not success: a head can predict the expert's chunks well on average and still fail in
-the environment (the L1-regression baseline does, README).
+the environment (the L1-regression baseline does: RESULTS.md, "Action heads").
 """
 
 from __future__ import annotations
