@@ -177,6 +177,15 @@ class BaselineModel(nn.Module):
             self.head = RegressionHead(config.T, config.D, backbone.width)
         self.tokenizer = UniformActionTokenizer(config.num_bins)
 
+    def header(self) -> dict:
+        """The checkpoint header's part for this head (``heads.py``): the head's config."""
+        return {"head": self.config.to_dict()}
+
+    @classmethod
+    def from_header(cls, backbone: Backbone, header: dict) -> BaselineModel:
+        """Inverse of ``header`` on ``backbone``."""
+        return cls(backbone, HeadConfig(**header["head"]))
+
     @property
     def T(self) -> int:
         """Chunk length."""

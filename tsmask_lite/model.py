@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from tsmask_lite.decoding import remask_decode
-from tsmask_lite.expert import ActionExpert
+from tsmask_lite.expert import ActionExpert, ExpertConfig
 from tsmask_lite.losses import masked_l1, ts_mask_loss
 from tsmask_lite.masking import make_mask, sample_mask_ratio
 from tsmask_lite.vlm import Backbone
@@ -44,6 +44,15 @@ class TSMaskModel(nn.Module):
                          if cfg.aux_regression else None)
         if cfg.aux_regression and cfg.num_aq < 1:
             raise ValueError("aux_regression needs the expert's num_aq, the length of the backbone's AQ stream")
+
+    def header(self) -> dict:
+        """The checkpoint header's part for this head (``heads.py``): the expert's config."""
+        return {"expert": self.expert.config.to_dict()}
+
+    @classmethod
+    def from_header(cls, backbone: Backbone, header: dict) -> TSMaskModel:
+        """Inverse of ``header`` on ``backbone``."""
+        return cls(backbone, ActionExpert(ExpertConfig(**header["expert"])))
 
     @property
     def T(self) -> int:

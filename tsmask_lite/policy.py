@@ -21,10 +21,11 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
-from tsmask_lite.baselines import BaselineModel, HeadConfig
 from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.expert import ActionExpert, ExpertConfig
+from tsmask_lite.heads import action_model_from_header
 from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.runtime import code_version
@@ -40,14 +41,15 @@ def build_model(vlm: VLMConfig, expert: ExpertConfig) -> TSMaskModel:
 
 
 class TSMaskPolicy:
-    """A trained ``TSMaskModel`` with its normaliser, vocabulary and decoding settings.
+    """A trained action model with its normaliser, vocabulary and decoding settings.
 
     ``predict(observations, instructions)`` returns real actions (B, T, D) as a float32 array; the
-    VLM runs once per call (once per chunk). A ``BaselineModel`` (autoregressive or regression head,
-    issue 6's baselines) fits the same slot and is saved, loaded and evaluated the same way.
+    VLM runs once per call (once per chunk). The model is a ``TSMaskModel`` or any other action
+    head with the interface of ``heads.py`` (the autoregressive and regression baselines), saved,
+    loaded and evaluated the same way.
     """
 
-    def __init__(self, model: TSMaskModel | BaselineModel, normalizer: ActionNormalizer, words: WordTokenizer,
+    def __init__(self, model: nn.Module, normalizer: ActionNormalizer, words: WordTokenizer,
                  num_iters: int = 8, execute: int = 4, greedy: bool = False, temperature: float = 1.0) -> None:
         T, D = model.T, model.D
         if normalizer.dim != D:
@@ -109,9 +111,7 @@ class TSMaskPolicy:
     def save(self, path: str | Path, training: Mapping[str, Any] | None = None) -> Path:
         """Write weights (safetensors) and a JSON header: configs, normaliser, vocabulary, decoding,
         code version and ``training`` information (config, steps, wall time)."""
-        head = ({"head": self.model.config.to_dict()} if isinstance(self.model, BaselineModel)
-                else {"expert": self.model.expert.config.to_dict()})
-        metadata = {"kind": "tsmask_policy", "vlm": self.model.backbone.config.to_dict(), **head,
+        metadata = {"kind": "tsmask_policy", "vlm": self.model.backbone.config.to_dict(), **self.model.header(),
                     "normalizer": self.normalizer.to_dict(),
                     "words": self.words.to_dict(),
                     "decoding": {"num_iters": self.num_iters, "execute": self.execute, "greedy": self.greedy,
@@ -128,12 +128,11 @@ class TSMaskPolicy:
             raise ValueError(f"checkpoint {path} is not a TS-Mask policy (kind {meta.get('kind')!r})")
         try:
             vlm = VLMConfig.from_dict(meta["vlm"])
-            model = (BaselineModel(LiteVLM(vlm), HeadConfig(**meta["head"])) if "head" in meta
-                     else build_model(vlm, ExpertConfig(**meta["expert"])))
+            model = action_model_from_header(LiteVLM(vlm), meta)
             model.load_state_dict(state)
             words = WordTokenizer.from_dict(meta["words"])
             normalizer = ActionNormalizer.from_dict(meta["normalizer"])
-        except (KeyError, TypeError, RuntimeError) as exc:
+        except (KeyError, TypeError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint {path} does not match this code's TS-Mask policy: {exc}") from exc
         return cls(model, normalizer, words, **{**meta["decoding"], **decoding}), meta
 
