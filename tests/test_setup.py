@@ -152,8 +152,10 @@ ALLOWED_IMPORTS = {
     "tsmask_lite.data": {"tsmask_lite.instruction", "tsmask_lite.tokenizer"},
     "tsmask_lite.collect": {"tsmask_lite.atomic", "tsmask_lite.runtime", "tsmask_lite.envs", "tsmask_lite.envs.experts",
                             "tsmask_lite.data", "tsmask_lite.recipe", "tsmask_lite.tokenizer"},
-    "tsmask_lite.policy": {"tsmask_lite.baselines", "tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
+    # the policy reaches every action head through heads.py, never the baselines directly
+    "tsmask_lite.policy": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.heads", "tsmask_lite.instruction",
                            "tsmask_lite.model", "tsmask_lite.runtime", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
+    "tsmask_lite.heads": {"tsmask_lite.baselines", "tsmask_lite.model", "tsmask_lite.vlm"},
     "tsmask_lite.train": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.checkpoint", "tsmask_lite.data", "tsmask_lite.expert",
                           "tsmask_lite.config", "tsmask_lite.policy", "tsmask_lite.runtime", "tsmask_lite.vlm"},
     "tsmask_lite.evaluate": {"tsmask_lite.atomic", "tsmask_lite.collect", "tsmask_lite.envs", "tsmask_lite.envs.tasks",
