@@ -20,25 +20,26 @@ def gaussian_per_token(targets, num_bins, sigma):
 
 table = L.neighbour_targets
 _, meta = load_checkpoint("data/checkpoints/policy/tsmask_policy.safetensors")
-config = TrainConfig(**dict(meta["training"]["config"], data="data/cache/demos160"))
+config = TrainConfig.from_dict(dict(meta["training"]["config"], data="data/cache/demos160"))
+flat = config.flat()
 torch.set_num_threads(2)
 train_set, _ = split_datasets(config)
 policy = make_policy(config, train_set)
-sampler, model = WindowSampler(train_set, config.task_weights), policy.model
+sampler, model = WindowSampler(train_set, flat["task_weights"]), policy.model
 runner = _LossModule(model, config)
-groups = lambda: [{"params": [p for n, p in model.named_parameters() if p.dim() >= 2 and "embedding" not in n], "weight_decay": config.weight_decay},
+groups = lambda: [{"params": [p for n, p in model.named_parameters() if p.dim() >= 2 and "embedding" not in n], "weight_decay": flat["weight_decay"]},
                   {"params": [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "embedding" not in n)], "weight_decay": 0.0}]
 variants = {"before": (gaussian_per_token, torch.optim.AdamW(groups(), lr=1e-4, betas=(0.9, 0.99), foreach=False)),
             "after": (table, torch.optim.AdamW(groups(), lr=1e-4, betas=(0.9, 0.99), foreach=True))}
 g = torch.Generator().manual_seed(0)
 def step(name):
     L.neighbour_targets, opt = variants[name]
-    batch = train_set.batch(sampler(config.batch_size, g).numpy())
+    batch = train_set.batch(sampler(flat["batch_size"], g).numpy())
     for cam in CAMERAS:
-        batch[cam] = random_shift(batch[cam], config.augment_shift, g)
+        batch[cam] = random_shift(batch[cam], flat["augment_shift"], g)
     losses = runner(batch, g)
     opt.zero_grad(set_to_none=True); losses["loss"].backward()
-    torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip); opt.step()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), flat["grad_clip"]); opt.step()
 rounds, per = int(sys.argv[1]), int(sys.argv[2])
 # each round times `per` steps of both variants in turn (the order rotating), after 3 warm-up rounds
 timed = interleaved_median_ms({name: lambda name=name: [step(name) for _ in range(per)] for name in variants}, rounds, 3, 2)
