@@ -1,7 +1,8 @@
 # The course's two entry points (README quick start):
 #   make course   set up .venv (CPU torch pinned, the package editable) and open JupyterLab
 #   make test     set up the same way, lint (ruff), then run the unit tests and every notebook (fast mode)
-# Other targets: setup (only install), lint (only ruff), html (executed HTML copies in build/html), clean.
+# Other targets: setup (only install), lint (only ruff), notebooks (sync each notebook with its text
+# form in notebooks/text/), html (executed HTML copies in build/html), clean.
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -26,7 +27,7 @@ LINT_PATHS := tsmask_lite tests notebooks
 # Extra JupyterLab arguments for `make course`, e.g. JUPYTER_ARGS=--ip=0.0.0.0 in a container.
 JUPYTER_ARGS ?=
 
-.PHONY: setup course lint test html clean
+.PHONY: setup course lint test notebooks html clean
 
 setup: $(VENV)/.installed
 
@@ -41,15 +42,20 @@ $(VENV)/.installed: pyproject.toml Makefile
 
 # JupyterLab on notebooks/, through a launcher that works as root (containers, WSL), without a
 # display (prints the URL with its token) and on a busy port (takes the next free one); it listens
-# on 127.0.0.1 only. See tsmask_lite/course.py.
+# on 127.0.0.1 only. See tsmask_lite/course/launch.py.
 course: setup
-	$(BIN)/python -m tsmask_lite.course --notebooks notebooks $(JUPYTER_ARGS)
+	$(BIN)/python -m tsmask_lite.course.launch --notebooks notebooks $(JUPYTER_ARGS)
 
 lint: setup
 	$(BIN)/ruff check $(LINT_PATHS)
 
 test: lint
 	TSMASK_FAST=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
+
+# Notebooks and their text forms (notebooks/text/*.py, jupytext percent format) are pairs: after
+# editing either, this writes the other (tests/test_setup.py fails while a pair differs).
+notebooks: setup
+	$(BIN)/jupytext --sync notebooks/*.ipynb
 
 html: setup
 	$(BIN)/jupyter nbconvert --to html --execute --output-dir build/html notebooks/*.ipynb

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tsmask_lite.runtime import configure_rendering
+from tsmask_lite.utils.runtime import configure_rendering
 
 configure_rendering()   # MUJOCO_GL before any test imports mujoco, also when pytest is run directly
 

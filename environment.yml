@@ -20,6 +20,7 @@ dependencies:
       - safetensors>=0.4
       - jupyterlab>=4.0
       - ipykernel>=6.25
+      - jupytext>=1.16
       - pytest>=8.0
       - hypothesis>=6.90
       - nbval>=0.11

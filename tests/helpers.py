@@ -2,7 +2,7 @@
 
 import torch
 
-from tsmask_lite.expert import ActionExpert, ExpertConfig
+from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.vlm import LiteVLM, VLMConfig

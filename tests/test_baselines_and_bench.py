@@ -7,8 +7,8 @@ import torch
 from helpers import tiny_batch, tiny_model
 from test_policy_and_train import tiny_config
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
-from tsmask_lite.bench import CONTROL_TIMESTEP, main
-from tsmask_lite.train import train
+from tsmask_lite.experiments.bench import CONTROL_TIMESTEP, main
+from tsmask_lite.pipeline.train import train
 
 
 def backbone_and_heads():

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from tsmask_lite.course import DEFAULT_PORT, HOST
+from tsmask_lite.course.launch import DEFAULT_PORT, HOST
 
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 180   # JupyterLab starts in 5-10 s on a quiet 2-core machine; generous for a loaded one

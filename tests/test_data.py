@@ -9,8 +9,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from tsmask_lite.collect import collect, episode_path  # noqa: E402
-from tsmask_lite.data import DemonstrationDataset, load_episode  # noqa: E402
+from tsmask_lite.pipeline.collect import collect, episode_path  # noqa: E402
+from tsmask_lite.pipeline.data import DemonstrationDataset, load_episode  # noqa: E402
 
 TASK = "object/red_cube_in_bin"
 
@@ -80,7 +80,7 @@ def test_corrupt_files_are_named(dataset_dir, tmp_path):
 
 
 def test_batch_equals_items_and_select_filters_episodes():
-    from tsmask_lite.data import DemonstrationDataset
+    from tsmask_lite.pipeline.data import DemonstrationDataset
 
     ds = DemonstrationDataset("data/sample", T=8)
     idx = [0, 5, len(ds) - 1]

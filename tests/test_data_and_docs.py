@@ -174,7 +174,7 @@ def median_bench(files: list[Path]) -> dict[str, float]:
 
 def run_column(name, cell, sets, test, full_test, shipped, bench, head):
     """The numbers a ``runs`` table cell should show (None: not a checked column); KeyError: no such run."""
-    from tsmask_lite.evaluate import paired_comparison
+    from tsmask_lite.pipeline.evaluate import paired_comparison
 
     def need(kind):
         if sets.get(kind) is None:
@@ -210,7 +210,7 @@ def run_column(name, cell, sets, test, full_test, shipped, bench, head):
 
 def check_runs(where, arguments, rows):
     """One row per trained policy and decoding setting; its ``JSON`` cell names its evaluation files."""
-    from tsmask_lite.evaluate import first_episodes
+    from tsmask_lite.pipeline.evaluate import first_episodes
 
     options = dict(a.split("=", 1) for a in arguments)
     shipped = load(ROOT / "data/results/table1.json")

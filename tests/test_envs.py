@@ -90,7 +90,7 @@ def test_env_bench_writes_its_numbers(tmp_path):
 
 
 def test_recording_keeps_a_post_success_tail_of_release_and_rise():
-    from tsmask_lite.collect import record_episode
+    from tsmask_lite.pipeline.collect import record_episode
 
     env = make("object/red_cube_in_bin", seed=0)
     short, long = record_episode(env, 3, 0.3, post_success_steps=0), record_episode(env, 3, 0.3, post_success_steps=5)

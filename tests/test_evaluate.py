@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from test_policy_and_train import tiny_config
-from tsmask_lite.collect import episode_seed
-from tsmask_lite.data import load_episode
 from tsmask_lite.envs import list_tasks
-from tsmask_lite.evaluate import (
+from tsmask_lite.pipeline.collect import episode_seed
+from tsmask_lite.pipeline.data import load_episode
+from tsmask_lite.pipeline.evaluate import (
     chunk_path,
     evaluation_seed,
     first_episodes,
@@ -20,7 +20,7 @@ from tsmask_lite.evaluate import (
     summarise,
     wilson_interval,
 )
-from tsmask_lite.train import train
+from tsmask_lite.pipeline.train import train
 
 
 def test_wilson_interval_matches_known_values():
@@ -91,7 +91,7 @@ def test_evaluate_command_writes_results_rollouts_and_videos(tmp_path):
     assert episode["predicted_path"].shape == (len(episode["actions"]), 9, 3)
     assert (tmp_path / "vid" / "object__red_cube_in_bin__0000.mp4").stat().st_size > 1000
     # every failure is diagnosed as it happened, and a replay of its recording says the same
-    from tsmask_lite.evaluate import describe, diagnose
+    from tsmask_lite.pipeline.evaluate import describe, diagnose
     failures = result["failures"]["object/red_cube_in_bin"]
     assert failures, "a 2-step policy should fail"
     assert [f["seed"] for f in failures] == result["failed_seeds"]["object/red_cube_in_bin"]
@@ -124,7 +124,7 @@ def test_temperature_must_be_a_positive_number(value, capsys):
 
 
 def test_diagnosis_of_a_finished_and_an_unfinished_episode():
-    from tsmask_lite.evaluate import describe, diagnose
+    from tsmask_lite.pipeline.evaluate import describe, diagnose
 
     ep = load_episode("data/sample/episodes/long__red_in_bin_then_blue_on_plate__0000.npz")
     task, seed = str(ep["task"]), int(ep["seed"])
@@ -134,7 +134,7 @@ def test_diagnosis_of_a_finished_and_an_unfinished_episode():
     early = diagnose(task, seed, ep["qpos"][:3])
     assert not any(s["done"] or s["ever_lifted"] for s in early["stages"])
     assert "the red cube was never picked up" in describe(early)
-    from tsmask_lite.evaluate import failure_kind
+    from tsmask_lite.pipeline.evaluate import failure_kind
     assert failure_kind(early) == "stage 1 (red -> bin): never picked up"
     assert failure_kind(done) == "every stage done"
     lifted = {"stages": [dict(done["stages"][0]), dict(done["stages"][1], done=False)], "other_cubes_moved": []}
@@ -142,7 +142,7 @@ def test_diagnosis_of_a_finished_and_an_unfinished_episode():
 
 
 def test_viewer_opens_policy_rollouts_with_their_predicted_paths(tmp_path):
-    from tsmask_lite.viewer import RolloutViewer
+    from tsmask_lite.pipeline.viewer import RolloutViewer
 
     out = tmp_path / "run"
     train(tiny_config(out, steps=2, checkpoint_every=2), progress=False)
@@ -161,7 +161,7 @@ def test_viewer_opens_policy_rollouts_with_their_predicted_paths(tmp_path):
 def test_offline_metrics_scores_checkpoints_beside_the_median_action(tmp_path):
     import shutil
 
-    from tsmask_lite.offline_metrics import main as offline_main
+    from tsmask_lite.experiments.offline_metrics import main as offline_main
 
     data = tmp_path / "demos"
     (data / "episodes").mkdir(parents=True)
@@ -182,7 +182,7 @@ def test_offline_metrics_scores_checkpoints_beside_the_median_action(tmp_path):
     result = json.loads(out.read_text())
     metrics = result["checkpoints"][str(run / "policy.safetensors")]
     assert 0 < metrics["val_mae"] < 2 and 0 <= metrics["val_within_2"] <= 1
-    assert result["median_action_mae"] > 0 and result["command"].startswith("python -m tsmask_lite.offline_metrics")
+    assert result["median_action_mae"] > 0 and result["command"].startswith("python -m tsmask_lite.experiments.offline_metrics")
     with pytest.raises(SystemExit):                              # every episode of data/sample would be held out
         offline_main(["--checkpoints", str(run / "policy.safetensors"), "--data", "data/sample"])
 

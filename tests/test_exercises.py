@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from tsmask_lite import masking
-from tsmask_lite.exercises import check_encode_scalar, check_temporal_stage
+from tsmask_lite.course.exercises import check_encode_scalar, check_temporal_stage
 from tsmask_lite.tokenizer import UniformActionTokenizer
 
 TOK = UniformActionTokenizer()

@@ -3,7 +3,7 @@
 import torch
 
 from helpers import INSTRUCTIONS
-from tsmask_lite.expert import ActionExpert, ExpertConfig
+from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.hf_backbone import HFCausalLMBackbone
 from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel

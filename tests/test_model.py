@@ -242,7 +242,7 @@ def test_aq_readout_adds_a_position_specific_read_out_of_the_vision_tokens_to_th
 
 
 def _model_with(**expert_switches):
-    from tsmask_lite.expert import ActionExpert, ExpertConfig
+    from tsmask_lite.action_expert import ActionExpert, ExpertConfig
     from tsmask_lite.model import TSMaskModel
 
     model, words = tiny_model()
@@ -252,7 +252,7 @@ def _model_with(**expert_switches):
 
 
 def test_aq_summary_reaches_every_action_token_and_checks_the_stream_length():
-    from tsmask_lite.expert import ActionExpert, ExpertConfig
+    from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 
     model, words = _model_with(aq_summary=True)
     out = model.backbone(tiny_batch(words))

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from tsmask_lite.checkpoint import save_checkpoint
-from tsmask_lite.config import TrainConfig
-from tsmask_lite.policy import ChunkController, TSMaskPolicy
-from tsmask_lite.train import learning_rate, parse_config, random_shift, read_log, train
+from tsmask_lite.pipeline.config import TrainConfig
+from tsmask_lite.pipeline.policy import ChunkController, TSMaskPolicy
+from tsmask_lite.pipeline.train import learning_rate, parse_config, random_shift, read_log, train
+from tsmask_lite.utils.checkpoint import save_checkpoint
 
 SAMPLE = "data/sample"
 
@@ -48,7 +48,7 @@ def test_training_writes_policy_log_and_config(trained):
     assert meta["code_version"].startswith("0.")
     assert policy.words.vocabulary == trained[1].words.vocabulary
     # the proprioception statistics of the training data travel with the checkpoint
-    from tsmask_lite.data import DemonstrationDataset
+    from tsmask_lite.pipeline.data import DemonstrationDataset
 
     mean, std = DemonstrationDataset(SAMPLE).proprio_statistics()      # no hold-out in tiny_config
     np.testing.assert_allclose(policy.model.backbone.proprio_proj.mean.numpy(), mean, rtol=1e-6)
@@ -151,7 +151,7 @@ def test_random_shift_moves_images_by_at_most_the_pad():
 
 
 def test_mean_interval_over_seeds():
-    from tsmask_lite.ablations import mean_interval
+    from tsmask_lite.experiments.ablations import mean_interval
 
     stats = mean_interval([0.5, 0.7, 0.6])
     assert stats["mean"] == pytest.approx(0.6) and stats["n"] == 3
@@ -161,7 +161,7 @@ def test_mean_interval_over_seeds():
 
 
 def test_paired_differences_subtract_the_first_variant_seed_by_seed():
-    from tsmask_lite.ablations import paired_differences
+    from tsmask_lite.experiments.ablations import paired_differences
 
     table = {"runs": {"a": [{"seed": 0, "val_mae": 0.30}, {"seed": 1, "val_mae": 0.20}, {"seed": 2, "val_mae": 0.25}],
                       "b": [{"seed": 2, "val_mae": 0.27}, {"seed": 0, "val_mae": 0.318}, {"seed": 1, "val_mae": 0.222}]}}
@@ -175,7 +175,7 @@ def test_paired_differences_subtract_the_first_variant_seed_by_seed():
 
 
 def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
-    from tsmask_lite.ablations import run_table
+    from tsmask_lite.experiments.ablations import run_table
 
     base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
     results = run_table("unroll", base, seeds=[0], runs=tmp_path / "runs")
@@ -189,7 +189,7 @@ def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
 
 
 def test_tasks_field_restricts_training_to_those_tasks(tmp_path):
-    from tsmask_lite.train import split_datasets
+    from tsmask_lite.pipeline.train import split_datasets
 
     train_set, val_set = split_datasets(tiny_config(tmp_path, tasks="spatial/left_cube_in_bin,object/red_cube_in_bin"))
     assert {str(ep["task"]) for ep in train_set.episodes} == {"spatial/left_cube_in_bin", "object/red_cube_in_bin"}
@@ -197,7 +197,7 @@ def test_tasks_field_restricts_training_to_those_tasks(tmp_path):
 
 
 def test_task_weights_draw_windows_in_proportion_and_reject_bad_entries(tmp_path):
-    from tsmask_lite.train import WindowSampler, parse_task_weights, split_datasets
+    from tsmask_lite.pipeline.train import WindowSampler, parse_task_weights, split_datasets
 
     train_set, _ = split_datasets(tiny_config(tmp_path))
     tasks = np.array([str(train_set.episodes[e]["task"]) for e in train_set.episode_of])
@@ -227,7 +227,7 @@ def test_torchrun_two_processes_stay_in_sync(tmp_path):
 
     out = tmp_path / "ddp"
     args = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
-            "tsmask_lite.train", "--data", SAMPLE, "--out", str(out), "--steps", "4", "--batch-size", "4",
+            "tsmask_lite.pipeline.train", "--data", SAMPLE, "--out", str(out), "--steps", "4", "--batch-size", "4",
             "--width", "32", "--num-layers", "1", "--num-heads", "2", "--channels", "8", "--num-action-queries", "2",
             "--val-episodes-per-task", "0", "--log-every", "2", "--checkpoint-every", "2", "--warmup-steps", "1",
             "--threads", "1"]
@@ -240,12 +240,12 @@ def test_torchrun_two_processes_stay_in_sync(tmp_path):
     assert meta["training"]["processes"] == 2
     single = train(tiny_config(tmp_path / "single", steps=4, batch_size=4, checkpoint_every=2, width=32,
                                num_heads=2, warmup_steps=1), progress=False)
-    from tsmask_lite.train import parameter_checksums
+    from tsmask_lite.pipeline.train import parameter_checksums
     assert parameter_checksums(single.model, 1)[0] != sync["checksums"][0]     # two processes saw more data
 
 
 def test_probe_fits_a_linear_read_out_from_the_chosen_states(tmp_path):
-    from tsmask_lite.probe import main, run_probe
+    from tsmask_lite.experiments.probe import main, run_probe
 
     config = tiny_config(tmp_path, augment_shift=0)
     for readout in ("aq", "all"):
@@ -295,8 +295,8 @@ def test_baseline_heads_train_save_reload_and_act_through_the_same_policy(tmp_pa
 
 
 def test_regression_baseline_loss_falls_when_fitting_one_batch(tmp_path):
-    from tsmask_lite.data import DemonstrationDataset
-    from tsmask_lite.train import make_policy
+    from tsmask_lite.pipeline.data import DemonstrationDataset
+    from tsmask_lite.pipeline.train import make_policy
 
     dataset = DemonstrationDataset(SAMPLE)
     config = tiny_config(tmp_path, head="regression", aux_weight=0.0, aq_summary=False)
@@ -328,10 +328,10 @@ def test_layout_check_reports_a_collapsed_image_encoder(tmp_path):
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from tsmask_lite.collect import collect
-    from tsmask_lite.data import DemonstrationDataset
-    from tsmask_lite.layout_check import layout_check
-    from tsmask_lite.train import make_policy
+    from tsmask_lite.experiments.layout_check import layout_check
+    from tsmask_lite.pipeline.collect import collect
+    from tsmask_lite.pipeline.data import DemonstrationDataset
+    from tsmask_lite.pipeline.train import make_policy
 
     collect(tmp_path / "demos", ["object/red_cube_in_bin"], episodes=3, seed=0, noise=0.3)
     dataset = DemonstrationDataset(tmp_path / "demos")

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from tsmask_lite.checkpoint import load_checkpoint
-from tsmask_lite.config import TrainConfig, leaf_owners, train_config_from_file
-from tsmask_lite.recipe import load_recipe
+from tsmask_lite.pipeline.config import TrainConfig, leaf_owners, train_config_from_file
+from tsmask_lite.utils.checkpoint import load_checkpoint
+from tsmask_lite.utils.recipe import load_recipe
 
 CONFIGS = Path("configs")
 POLICY_RECIPE = CONFIGS / "policy.json"
@@ -38,8 +38,8 @@ def test_flag_names_are_unique_and_the_flat_form_round_trips():
 
 
 def test_model_sizes_have_one_default():
-    from tsmask_lite.config import ModelConfig
-    from tsmask_lite.expert import ExpertConfig
+    from tsmask_lite.action_expert import ExpertConfig
+    from tsmask_lite.pipeline.config import ModelConfig
     from tsmask_lite.vlm import VLMConfig
 
     model, vlm, expert = ModelConfig(), VLMConfig(vocab_size=4), ExpertConfig()
@@ -60,7 +60,7 @@ def test_the_shipped_policy_header_is_configs_policy_json():
 
 
 def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):
-    from tsmask_lite.train import train
+    from tsmask_lite.pipeline.train import train
 
     recipe = train_config_from_file(POLICY_RECIPE)
     short = {"data": "data/sample", "out": str(tmp_path / "run"), "steps": 2, "warmup_steps": 1, "batch_size": 8,
@@ -79,7 +79,7 @@ def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):
 
 
 def test_collect_reads_the_recipe_collect_section(monkeypatch):
-    import tsmask_lite.collect as collect
+    import tsmask_lite.pipeline.collect as collect
 
     seen = {}
 
@@ -100,7 +100,7 @@ def test_collect_reads_the_recipe_collect_section(monkeypatch):
 def test_each_toy_checkpoint_was_made_by_its_config(variant, monkeypatch):
     import torch
 
-    import tsmask_lite.toy_task as toy
+    import tsmask_lite.course.toy_task as toy
 
     section = load_recipe(CONFIGS / f"toy_{variant}.json")["toy"]
     _, meta = load_checkpoint(section["out"])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from tsmask_lite import runtime
+from tsmask_lite.utils import runtime
 
 
 def test_default_mujoco_gl_per_os():

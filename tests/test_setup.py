@@ -65,6 +65,25 @@ def test_notebook_committed_without_outputs(path):
     assert not dirty, f"{path.name}: code cells {dirty} carry outputs or execution counts; clear them"
 
 
+TEXT_FORMAT = "ipynb,text//py:percent"      # notebooks/NAME.ipynb <-> notebooks/text/NAME.py
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_and_its_text_form_agree(path):
+    """Every notebook is paired with a jupytext percent script (the reviewable diff); `make
+    notebooks` syncs them. A pair whose cells differ means one side was edited without the sync."""
+    import jupytext
+
+    nb = json.loads(path.read_text())
+    assert nb["metadata"].get("jupytext", {}).get("formats") == TEXT_FORMAT, \
+        f"{path.name}: pair it with `jupytext --set-formats {TEXT_FORMAT} {path}`"
+    text = path.parent / "text" / f"{path.stem}.py"
+    assert text.exists(), f"{text} is missing: run `make notebooks`"
+    cells = [(c["cell_type"], "".join(c["source"]).strip()) for c in nb["cells"]]
+    paired = [(c.cell_type, c.source.strip()) for c in jupytext.read(text).cells]
+    assert paired == cells, f"{path.name} and {text.name} differ: run `make notebooks` (jupytext --sync)"
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_style(path):
     cells = json.loads(path.read_text())["cells"]
@@ -117,68 +136,35 @@ def test_public_api_is_documented(name):
                     assert fn.__doc__, f"{name}.{attr}.{meth} has no docstring"
 
 
-# The import graph flows one way: each module may import only the modules listed for it.
-ALLOWED_IMPORTS = {
-    "tsmask_lite.runtime": {"tsmask_lite"},        # the package root: only __version__ and the course map
-    "tsmask_lite.tokenizer": set(),
-    "tsmask_lite.masking": set(),
-    "tsmask_lite.synthetic": set(),
-    "tsmask_lite.vq_baseline": set(),
-    "tsmask_lite.viz": set(),
-    "tsmask_lite.course": set(),                   # the `make course` launcher: standard library only
-    "tsmask_lite.exercises": {"tsmask_lite.tokenizer", "tsmask_lite.masking"},
-    "tsmask_lite.instruction": set(),
-    "tsmask_lite.bridge": set(),
-    "tsmask_lite.vlm": set(),
-    "tsmask_lite.decoding": {"tsmask_lite.masking"},          # masking.lowest_k
-    "tsmask_lite.losses": {"tsmask_lite.decoding", "tsmask_lite.masking"},
-    "tsmask_lite.expert": {"tsmask_lite.bridge", "tsmask_lite.vlm"},
-    "tsmask_lite.model": {"tsmask_lite.decoding", "tsmask_lite.expert", "tsmask_lite.losses",
-                          "tsmask_lite.masking", "tsmask_lite.vlm"},
-    "tsmask_lite.timing": set(),
-    "tsmask_lite.atomic": set(),
-    "tsmask_lite.checkpoint": {"tsmask_lite.atomic"},
-    "tsmask_lite.envs": {"tsmask_lite.envs.tasks"},
-    "tsmask_lite.envs.arena": set(),
-    "tsmask_lite.envs.robot": {"tsmask_lite.envs.props"},
-    "tsmask_lite.envs.props": set(),
-    "tsmask_lite.envs.camera": set(),
-    "tsmask_lite.envs.tasks": {"tsmask_lite.envs.arena", "tsmask_lite.envs.camera", "tsmask_lite.envs.props",
-                               "tsmask_lite.envs.robot"},
-    "tsmask_lite.envs.bench": {"tsmask_lite.atomic", "tsmask_lite.runtime", "tsmask_lite.envs"},
-    "tsmask_lite.envs.experts": {"tsmask_lite.envs.props", "tsmask_lite.envs.tasks"},
-    "tsmask_lite.viewer": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.envs", "tsmask_lite.evaluate",
-                           "tsmask_lite.policy"},
-    "tsmask_lite.data": {"tsmask_lite.instruction", "tsmask_lite.tokenizer"},
-    "tsmask_lite.collect": {"tsmask_lite.atomic", "tsmask_lite.runtime", "tsmask_lite.envs", "tsmask_lite.envs.experts",
-                            "tsmask_lite.data", "tsmask_lite.recipe", "tsmask_lite.tokenizer"},
-    # the policy reaches every action head through heads.py, never the baselines directly
-    "tsmask_lite.policy": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.heads", "tsmask_lite.instruction",
-                           "tsmask_lite.model", "tsmask_lite.runtime", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
-    "tsmask_lite.heads": {"tsmask_lite.baselines", "tsmask_lite.model", "tsmask_lite.vlm"},
-    "tsmask_lite.train": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.checkpoint", "tsmask_lite.data", "tsmask_lite.expert",
-                          "tsmask_lite.config", "tsmask_lite.policy", "tsmask_lite.runtime", "tsmask_lite.vlm"},
-    "tsmask_lite.evaluate": {"tsmask_lite.atomic", "tsmask_lite.collect", "tsmask_lite.envs", "tsmask_lite.envs.tasks",
-                             "tsmask_lite.policy", "tsmask_lite.runtime"},
-    "tsmask_lite.ablations": {"tsmask_lite.atomic", "tsmask_lite.envs", "tsmask_lite.evaluate", "tsmask_lite.runtime",
-                              "tsmask_lite.config", "tsmask_lite.train"},
-    "tsmask_lite.baselines": {"tsmask_lite.losses", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
-    "tsmask_lite.layout_check": {"tsmask_lite.atomic", "tsmask_lite.data", "tsmask_lite.model", "tsmask_lite.policy"},
-    "tsmask_lite.probe": {"tsmask_lite.atomic", "tsmask_lite.config", "tsmask_lite.data", "tsmask_lite.train"},
-    "tsmask_lite.offline_metrics": {"tsmask_lite.atomic", "tsmask_lite.config", "tsmask_lite.data", "tsmask_lite.policy",
-                                    "tsmask_lite.train"},
-    "tsmask_lite.bench": {"tsmask_lite.atomic", "tsmask_lite.baselines", "tsmask_lite.policy", "tsmask_lite.timing"},
-    "tsmask_lite.hf_backbone": {"tsmask_lite.vlm"},
-    "tsmask_lite.toy_task": {"tsmask_lite.checkpoint", "tsmask_lite.expert", "tsmask_lite.instruction",
-                             "tsmask_lite.model", "tsmask_lite.recipe", "tsmask_lite.tokenizer", "tsmask_lite.vlm"},
-    "tsmask_lite.recipe": set(),                   # recipe files (configs/*.json) as argparse defaults
-    "tsmask_lite.config": {"tsmask_lite.baselines", "tsmask_lite.expert", "tsmask_lite.recipe", "tsmask_lite.vlm"},
+# The import graph flows one way, by layers: each layer may import only the layers listed for it.
+# The method (the paper's concepts, top-level modules) sits on the utilities; the robot pipeline on
+# the method and the environments; course helpers may use the pipeline; experiment tools are
+# leaves (only the command entry modules import them). Inside a layer the graph has no cycles,
+# and the bottom of the method (tokenizer, masking) imports nothing.
+LAYERS = {
+    "root": set(),                                      # tsmask_lite/__init__.py: version, course map
+    "utils": {"root", "utils"},
+    "method": {"utils", "method"},
+    "envs": {"utils", "envs"},
+    "pipeline": {"utils", "method", "envs", "pipeline"},
+    "course": {"utils", "method", "envs", "pipeline", "course"},
+    "experiments": {"utils", "method", "envs", "pipeline", "experiments"},
+    "commands": {"pipeline", "experiments"},            # python -m tsmask_lite.{collect,train,evaluate,bench}
 }
+COMMANDS = ("collect", "train", "evaluate", "bench")
+BOTTOM = ("tsmask_lite.tokenizer", "tsmask_lite.masking")
 
 
-@pytest.mark.parametrize("name", _modules())
-def test_import_graph_flows_one_way(name):
-    assert name in ALLOWED_IMPORTS, f"place {name} in ALLOWED_IMPORTS (which modules may it import?)"
+def layer_of(name: str) -> str:
+    parts = name.split(".")
+    if len(parts) == 1:
+        return "root"
+    if parts[1] in LAYERS:
+        return parts[1]
+    return "commands" if parts[1] in COMMANDS and len(parts) == 2 else "method"
+
+
+def _imports(name: str) -> set[str]:
     tree = ast.parse(Path(importlib.import_module(name).__file__).read_text())
     imported = set()
     for node in ast.walk(tree):
@@ -186,4 +172,34 @@ def test_import_graph_flows_one_way(name):
             imported.add(node.module)
         elif isinstance(node, ast.Import):
             imported |= {a.name for a in node.names if a.name.startswith("tsmask_lite")}
-    assert imported <= ALLOWED_IMPORTS[name], f"{name} imports {imported - ALLOWED_IMPORTS[name]}"
+    return imported
+
+
+@pytest.mark.parametrize("name", _modules())
+def test_import_graph_flows_one_way(name):
+    allowed = LAYERS[layer_of(name)]
+    wrong = {m for m in _imports(name) if layer_of(m) not in allowed}
+    assert not wrong, f"{name} ({layer_of(name)}) imports {sorted(wrong)} from layers it may not use"
+    if name in BOTTOM:
+        assert not _imports(name), f"{name} is the bottom of the method and must import nothing from tsmask_lite"
+
+
+def test_import_graph_has_no_cycles_and_the_policy_does_not_know_the_baselines():
+    modules = set(_modules())
+    graph = {name: {m for m in _imports(name) if m in modules} for name in modules}
+    done, active = set(), []
+
+    def visit(node):
+        assert node not in active, f"import cycle: {' -> '.join(active[active.index(node):] + [node])}"
+        if node in done:
+            return
+        active.append(node)
+        for nxt in graph[node]:
+            visit(nxt)
+        active.pop()
+        done.add(node)
+
+    for name in graph:
+        visit(name)
+    assert "tsmask_lite.baselines" not in graph["tsmask_lite.pipeline.policy"]
+    assert {layer_of(n) for n in graph} | {"root"} == set(LAYERS), "every layer holds a module"

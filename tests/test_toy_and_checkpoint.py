@@ -5,9 +5,7 @@ import json
 import pytest
 import torch
 
-from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
-from tsmask_lite.timing import interleaved_median_ms, median_ms
-from tsmask_lite.toy_task import (
+from tsmask_lite.course.toy_task import (
     TOY_INSTRUCTIONS,
     ToyTrajectoryTask,
     evaluate_toy_model,
@@ -16,6 +14,8 @@ from tsmask_lite.toy_task import (
     save_toy_model,
     train_toy_model,
 )
+from tsmask_lite.experiments.timing import interleaved_median_ms, median_ms
+from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
 
 
 def test_checkpoint_round_trip_and_errors(tmp_path):
@@ -102,7 +102,7 @@ def test_toy_training_lowers_the_loss_and_checkpoints_round_trip(tmp_path):
 
 
 def test_atomic_path_keeps_the_old_file_when_the_write_fails(tmp_path):
-    from tsmask_lite.atomic import atomic_path
+    from tsmask_lite.utils.atomic import atomic_path
     target = tmp_path / "result.json"
     target.write_text("old")
     with pytest.raises(RuntimeError):

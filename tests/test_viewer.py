@@ -15,8 +15,8 @@ import cv2  # noqa: E402
 import pytest  # noqa: E402
 import zstandard  # noqa: E402  (viser's own dependency: its recordings are zstd-compressed)
 
-from tsmask_lite.collect import collect, episode_path  # noqa: E402
-from tsmask_lite.viewer import RolloutViewer, export_html  # noqa: E402
+from tsmask_lite.pipeline.collect import collect, episode_path  # noqa: E402
+from tsmask_lite.pipeline.viewer import RolloutViewer, export_html  # noqa: E402
 
 TASK = "object/red_cube_in_bin"
 CHROMIUM = shutil.which("chromium")

@@ -9,7 +9,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from tsmask_lite import COURSE_MAP, masking, viz  # noqa: E402
+from tsmask_lite import COURSE_MAP, masking  # noqa: E402
+from tsmask_lite.course import viz  # noqa: E402
 
 
 def test_token_grid_shows_the_mask_and_stages():

@@ -4,14 +4,25 @@ data/results/train_step_ab/run_1-3.json. Run from the repository root:
 `.venv/bin/python tools/train_step_ab.py ROUNDS STEPS_PER_ROUND` (prints the JSON). run_1-3.json (`6 10`, whose
 "command" fields name this script's earlier path, data/results/train_step_ab/measure.py) came from an earlier
 form of this script with its own alternation loop (3 warm-up steps per variant, per-round times kept); it now calls
-`tsmask_lite.timing.interleaved_median_ms` for the same alternation."""
-import json, sys
+`tsmask_lite.experiments.timing.interleaved_median_ms` for the same alternation."""
+import json
+import sys
+
 import torch
+
 import tsmask_lite.losses as L
-from tsmask_lite.checkpoint import load_checkpoint
-from tsmask_lite.train import TrainConfig, split_datasets, make_policy, WindowSampler, random_shift, _LossModule
-from tsmask_lite.policy import CAMERAS
-from tsmask_lite.timing import interleaved_median_ms
+from tsmask_lite.experiments.timing import interleaved_median_ms
+from tsmask_lite.pipeline.policy import CAMERAS
+from tsmask_lite.pipeline.train import (
+    TrainConfig,
+    WindowSampler,
+    _LossModule,
+    make_policy,
+    random_shift,
+    split_datasets,
+)
+from tsmask_lite.utils.checkpoint import load_checkpoint
+
 
 def gaussian_per_token(targets, num_bins, sigma):
     bins = torch.arange(num_bins, device=targets.device, dtype=torch.float32)

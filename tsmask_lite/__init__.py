@@ -1,14 +1,15 @@
 """tsmask_lite: the library behind the TS-Mask VLA course.
 
-Modules, bottom of the import graph first: ``tokenizer`` (uniform action tokens), ``masking``
-(1D and 2D temporal-spatial masks), ``instruction`` (word tokenizer), ``bridge`` (RoPE, Bridge
-Attention), ``vlm`` (the lite VLM and the backbone interface), ``decoding`` (ReMask), ``losses``,
-``expert`` (the discrete diffusion action expert), ``model`` (backbone + expert), ``toy_task``
-(notebook 04), ``envs`` (LIBERO-mini in dm-control), ``data`` and ``collect`` (demonstrations),
-``viewer`` (3D replays in viser), ``policy`` (observation to action chunk), ``train`` and
-``evaluate`` (the command lines of notebooks 06-07), ``ablations``, ``baselines`` (autoregressive
-and regression heads), ``bench`` (speed) and ``hf_backbone`` (a Hugging Face LM as the VLM); helpers: ``runtime`` (rendering back-end, fast mode, seeds),
-``atomic``, ``checkpoint``, ``timing``, ``viz``, ``exercises``, ``synthetic``, ``vq_baseline``.
+The layout shows the method. Top-level modules are the paper's concepts, bottom of the import
+graph first: ``tokenizer`` (uniform action tokens), ``masking`` (1D and 2D temporal-spatial
+masks), ``instruction`` (word tokenizer), ``bridge`` (RoPE, Bridge Attention), ``vlm`` (the lite
+VLM and the backbone interface), ``decoding`` (ReMask), ``losses``, ``action_expert`` (the discrete
+diffusion action expert), ``model`` (backbone + expert), ``baselines`` (autoregressive and
+regression heads), ``heads`` (the interface they share) and ``hf_backbone`` (a Hugging Face LM as
+the VLM). Around them: ``envs`` (LIBERO-mini in dm-control), ``pipeline`` (config, demonstrations,
+policy, training, evaluation, 3D viewer), ``course`` (notebook helpers), ``experiments`` (leaves:
+ablations, benchmark, probes) and ``utils``. ``collect``, ``train``, ``evaluate`` and ``bench`` at
+the top level only start those commands: ``python -m tsmask_lite.train``.
 """
 
 __version__ = "0.1.0"

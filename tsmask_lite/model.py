@@ -17,8 +17,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.decoding import remask_decode
-from tsmask_lite.expert import ActionExpert, ExpertConfig
 from tsmask_lite.losses import masked_l1, ts_mask_loss
 from tsmask_lite.masking import make_mask, sample_mask_ratio
 from tsmask_lite.vlm import Backbone

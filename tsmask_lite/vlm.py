@@ -17,7 +17,7 @@ features per image with an MLP projector into a Qwen2.5-0.5B. Here, at small sca
 * ``aq_readout=True`` (on in the training defaults, off in a bare ``VLMConfig``; a course-scale addition): the Action Queries start from a
   linear read-out of all vision tokens, so the AQ stream knows *which* token saw what. Measured on
   one task (``object/red_cube_in_bin``, 900 steps, L1 regression of the next action from the AQ
-  states, ``python -m tsmask_lite.probe``): the training x error stays at 0.32 (the median
+  states, ``python -m tsmask_lite.experiments.probe``): the training x error stays at 0.32 (the median
   predictor's 0.36) when the queries must learn to find the cube by attention, and falls to 0.18
   with the read-out.
 
@@ -199,7 +199,7 @@ class TwinImageEncoder(nn.Module):
 
     def conv_activations(self, image: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
         """The strided branch's activations after each convolution (B, C, H', W'): where a collapsed
-        encoder shows it (``python -m tsmask_lite.layout_check``)."""
+        encoder shows it (``python -m tsmask_lite.experiments.layout_check``)."""
         maps: list[torch.Tensor] = []
         self._branch(self.conv_stack, self.norms[:len(self.conv_stack)], self.films, image, cond, maps)
         return maps

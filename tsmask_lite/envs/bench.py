@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tsmask_lite.atomic import write_json_atomic
-from tsmask_lite.runtime import configure_rendering
+from tsmask_lite.utils.atomic import write_json_atomic
+from tsmask_lite.utils.runtime import configure_rendering
 
 
 def _rate(fn, steps: int, repeats: int) -> float:

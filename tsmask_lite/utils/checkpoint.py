@@ -16,7 +16,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
-from tsmask_lite.atomic import atomic_path
+from tsmask_lite.utils.atomic import atomic_path
 
 _META_KEY = "tsmask_lite"
 

@@ -13,7 +13,7 @@ demonstrations of ``--task`` this prints and writes:
 * ``sign_agreement``: the share of episodes with |true x| > 0.3 where P(x > 0) is on the right side
   of 0.5 (0.5 is what a policy blind to the layout gets on average).
 
-``python -m tsmask_lite.layout_check --checkpoint PATH [--task T] [--data DIR] [--json OUT]``.
+``python -m tsmask_lite.experiments.layout_check --checkpoint PATH [--task T] [--data DIR] [--json OUT]``.
 RESULTS.md ("Layout check: why the first policies were blind") quotes it for the old and the new
 checkpoints (data/results/layout_check/).
 """
@@ -25,10 +25,10 @@ import argparse
 import numpy as np
 import torch
 
-from tsmask_lite.atomic import write_json_atomic
-from tsmask_lite.data import DemonstrationDataset
 from tsmask_lite.model import TSMaskModel
-from tsmask_lite.policy import TSMaskPolicy
+from tsmask_lite.pipeline.data import DemonstrationDataset
+from tsmask_lite.pipeline.policy import TSMaskPolicy
+from tsmask_lite.utils.atomic import write_json_atomic
 
 
 def episode_starts(dataset: DemonstrationDataset, task: str, episodes: int) -> np.ndarray:
@@ -64,7 +64,7 @@ def layout_check(policy: TSMaskPolicy, dataset: DemonstrationDataset, task: str,
 
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.layout_check", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.experiments.layout_check", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="a policy.safetensors")
     parser.add_argument("--task", default="object/red_cube_in_bin")

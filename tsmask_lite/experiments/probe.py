@@ -7,7 +7,7 @@ last-layer states, on one task, so each part of the path can be checked on its o
 * ``--readout aq``: the AQ stream only (what the paper's AQ branch carries to the expert);
 * ``--readout all``: every token, flattened (a position-specific read-out of the vision tokens).
 
-``python -m tsmask_lite.probe --readout aq --json PATH`` prints and writes the held-out and training
+``python -m tsmask_lite.experiments.probe --readout aq --json PATH`` prints and writes the held-out and training
 error per action dimension every ``--eval-every`` steps (the median predictor is the reference).
 """
 
@@ -20,10 +20,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from tsmask_lite.atomic import write_json_atomic
-from tsmask_lite.config import DataConfig, TrainConfig
-from tsmask_lite.data import DemonstrationDataset
-from tsmask_lite.train import make_policy, random_shift, split_datasets
+from tsmask_lite.pipeline.config import DataConfig, TrainConfig
+from tsmask_lite.pipeline.data import DemonstrationDataset
+from tsmask_lite.pipeline.train import make_policy, random_shift, split_datasets
+from tsmask_lite.utils.atomic import write_json_atomic
 
 READOUTS = ("aq", "all")
 
@@ -74,7 +74,7 @@ def run_probe(config: TrainConfig, readout: str, steps: int, eval_every: int) ->
 
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.probe", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.experiments.probe", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--readout", choices=READOUTS, default="aq")
     parser.add_argument("--data", default=DataConfig.path)

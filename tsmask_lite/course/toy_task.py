@@ -26,12 +26,12 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
-from tsmask_lite.expert import ActionExpert, ExpertConfig
+from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel
-from tsmask_lite.recipe import parse_with_recipe
 from tsmask_lite.tokenizer import UniformActionTokenizer
+from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
+from tsmask_lite.utils.recipe import parse_with_recipe
 from tsmask_lite.vlm import LiteVLM, VLMConfig
 
 TOY_INSTRUCTIONS = ("trace a circle", "trace a circle clockwise", "spiral inward", "move to the centre")
@@ -182,7 +182,7 @@ def load_toy_model(path: str | Path) -> tuple[TSMaskModel, ToyTrajectoryTask, di
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Train one toy variant and save it: ``python -m tsmask_lite.toy_task --config configs/toy_2d.json``
+    """Train one toy variant and save it: ``python -m tsmask_lite.course.toy_task --config configs/toy_2d.json``
     (or ``--variant 2d --out PATH``)."""
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--variant", choices=sorted(TOY_VARIANTS), default="2d")
@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> None:
             "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
             "seconds": round(time.perf_counter() - start, 1), "torch_threads": torch.get_num_threads(),
             "loss_first_50": sum(losses[:50]) / len(losses[:50]), "loss_last_50": sum(losses[-50:]) / len(losses[-50:]),
-            "command": "python -m tsmask_lite.toy_task " + " ".join(sys.argv[1:] if argv is None else argv)}
+            "command": "python -m tsmask_lite.course.toy_task " + " ".join(sys.argv[1:] if argv is None else argv)}
     save_toy_model(args.out, model, task, info)
     print(json.dumps(info, indent=1))
 

@@ -6,7 +6,7 @@ on the y-axis, as in the paper's Fig. "Temporal-Spatial 2D Token Masking".
 
 The architecture figure of the README and ``docs/design.md`` is ``draw_architecture`` saved by
 
-    python -m tsmask_lite.viz --architecture docs/architecture.png
+    python -m tsmask_lite.course.viz --architecture docs/architecture.png
 
 (same pixels on every run with the same matplotlib: no timestamp or version in the file).
 """
@@ -302,8 +302,8 @@ def save_architecture(path: str | Path, num_layers: int = 3, dpi: int = 120) -> 
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m tsmask_lite.viz --architecture PATH.png [--layers L] [--dpi N]``: write the figure."""
-    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.viz", description=(
+    """``python -m tsmask_lite.course.viz --architecture PATH.png [--layers L] [--dpi N]``: write the figure."""
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.course.viz", description=(
         "Write the course's figures as files. --architecture PATH.png draws the paper's overview "
         "(the figure in README.md and docs/design.md)."))
     parser.add_argument("--architecture", metavar="PATH.png", required=True,

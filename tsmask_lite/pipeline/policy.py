@@ -23,13 +23,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from tsmask_lite.checkpoint import load_checkpoint, save_checkpoint
-from tsmask_lite.expert import ActionExpert, ExpertConfig
+from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.heads import action_model_from_header
 from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel
-from tsmask_lite.runtime import code_version
 from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
+from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
+from tsmask_lite.utils.runtime import code_version
 from tsmask_lite.vlm import LiteVLM, VLMConfig
 
 CAMERAS = ("front", "wrist")

@@ -24,9 +24,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tsmask_lite.action_expert import ExpertConfig
 from tsmask_lite.baselines import HEADS as BASELINE_HEADS
-from tsmask_lite.expert import ExpertConfig
-from tsmask_lite.recipe import load_recipe
+from tsmask_lite.utils.recipe import load_recipe
 from tsmask_lite.vlm import VLMConfig
 
 HEADS = ("tsmask", *BASELINE_HEADS)

@@ -1,4 +1,4 @@
-"""Open the course in JupyterLab: ``make course`` runs ``python -m tsmask_lite.course``.
+"""Open the course in JupyterLab: ``make course`` runs ``python -m tsmask_lite.course.launch``.
 
 A plain ``jupyter lab`` fails in three places where students often are; the launcher handles each:
 

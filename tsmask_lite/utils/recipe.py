@@ -2,7 +2,7 @@
 
 A recipe is one JSON object with a section per command: ``"collect"`` (the arguments of
 ``python -m tsmask_lite.collect``), ``"train"`` (a ``TrainConfig``, see ``config.py``), ``"toy"``
-(the arguments of ``python -m tsmask_lite.toy_task``). Each command's ``--config FILE`` reads its
+(the arguments of ``python -m tsmask_lite.course.toy_task``). Each command's ``--config FILE`` reads its
 own section; flags given on the command line still win.
 """
 

@@ -1,4 +1,4 @@
-"""``python -m tsmask_lite.offline_metrics``: held-out action error of trained policies, beside a floor.
+"""``python -m tsmask_lite.experiments.offline_metrics``: held-out action error of trained policies, beside a floor.
 
 Scores each ``--checkpoints`` policy with ``train.validation_metrics`` (greedy decoding on the held-out
 demonstration windows that training and the ablations use) and adds the error of always predicting the
@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tsmask_lite.atomic import write_json_atomic
-from tsmask_lite.config import DataConfig, TrainConfig
-from tsmask_lite.data import DemonstrationDataset
-from tsmask_lite.policy import TSMaskPolicy
-from tsmask_lite.train import split_datasets, validation_metrics
+from tsmask_lite.pipeline.config import DataConfig, TrainConfig
+from tsmask_lite.pipeline.data import DemonstrationDataset
+from tsmask_lite.pipeline.policy import TSMaskPolicy
+from tsmask_lite.pipeline.train import split_datasets, validation_metrics
+from tsmask_lite.utils.atomic import write_json_atomic
 
 
 def median_action_error(train_set: DemonstrationDataset, val_set: DemonstrationDataset, windows: int,
@@ -36,7 +36,7 @@ def median_action_error(train_set: DemonstrationDataset, val_set: DemonstrationD
 
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.offline_metrics", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.experiments.offline_metrics", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoints", type=Path, nargs="+", required=True)
     parser.add_argument("--data", default=DataConfig.path)
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> None:
         result["checkpoints"][str(path)] = validation_metrics(policy, val_set, args.windows, seed=0)
         print(f"{str(path):>60}: val_mae {result['checkpoints'][str(path)]['val_mae']:.4f}")
     print(f"{'always the median action':>60}: val_mae {result['median_action_mae']:.4f}")
-    result["command"] = "python -m tsmask_lite.offline_metrics " + " ".join(sys.argv[1:] if argv is None else argv)
+    result["command"] = "python -m tsmask_lite.experiments.offline_metrics " + " ".join(sys.argv[1:] if argv is None else argv)
     if args.json:
         write_json_atomic(args.json, result)
 

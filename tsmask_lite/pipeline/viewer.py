@@ -24,9 +24,9 @@ import numpy as np
 import viser
 from mjviser import ViserMujocoScene
 
-from tsmask_lite.atomic import atomic_path
-from tsmask_lite.data import load_episode
 from tsmask_lite.envs import make
+from tsmask_lite.pipeline.data import load_episode
+from tsmask_lite.utils.atomic import atomic_path
 
 CAMERA_POSITION = (0.0, -0.75, 0.6)
 CAMERA_LOOK_AT = (0.0, 0.0, 0.0)
@@ -99,8 +99,8 @@ class RolloutViewer:
                     host: str = "127.0.0.1", port: int = 8080) -> RolloutViewer:
         """Run the policy in ``checkpoint`` on ``task`` at each layout seed, save the rollouts under
         ``out`` and open them, each step showing the action chunk the policy had predicted."""
-        from tsmask_lite.evaluate import run_episodes, save_rollout
-        from tsmask_lite.policy import TSMaskPolicy
+        from tsmask_lite.pipeline.evaluate import run_episodes, save_rollout
+        from tsmask_lite.pipeline.policy import TSMaskPolicy
 
         policy, _ = TSMaskPolicy.load(checkpoint)
         results = run_episodes(policy, task, list(seeds), record=True)

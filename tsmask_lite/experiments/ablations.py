@@ -1,4 +1,4 @@
-"""``python -m tsmask_lite.ablations``: the paper's ablations at course scale (notebook 07).
+"""``python -m tsmask_lite.experiments.ablations``: the paper's ablations at course scale (notebook 07).
 
 ``--table masks`` (Table III: 2D masks against 1D at the same r and 1D at a matched masked fraction),
 ``--table unroll`` (Table IV: lambda in {0, 0.5, 1}) and ``--table bridge`` (layer-aligned against
@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tsmask_lite.atomic import write_json_atomic
-from tsmask_lite.config import DataConfig, OptimConfig, TrainConfig
-from tsmask_lite.train import split_datasets, train, validation_metrics
+from tsmask_lite.pipeline.config import DataConfig, OptimConfig, TrainConfig
+from tsmask_lite.pipeline.train import split_datasets, train, validation_metrics
+from tsmask_lite.utils.atomic import write_json_atomic
 
 # table -> variant -> TrainConfig overrides (by flag name)
 TABLES = {
@@ -85,7 +85,7 @@ def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episo
             row = {"seed": seed, **validation_metrics(policy, val_set, base.data.val_windows, seed=0)}
             if episodes_per_task:
                 from tsmask_lite.envs import list_tasks
-                from tsmask_lite.evaluate import evaluate
+                from tsmask_lite.pipeline.evaluate import evaluate
 
                 summary = evaluate(Path(config.out) / "policy.safetensors", list_tasks(), episodes_per_task, seed=seed,
                                    workers=workers, progress=False)
@@ -103,7 +103,7 @@ def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episo
 
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.ablations", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.experiments.ablations", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--table", choices=sorted(TABLES), required=True)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -117,13 +117,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, required=True)
     args = parser.parse_args(argv)
     if args.episodes_per_task:
-        from tsmask_lite.runtime import configure_rendering
+        from tsmask_lite.utils.runtime import configure_rendering
         configure_rendering()
     base = TrainConfig().override(data=args.data, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
                                   warmup_steps=min(OptimConfig.warmup_steps, args.steps // 10 + 1),
                                   eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
     results = run_table(args.table, base, args.seeds, args.runs, args.episodes_per_task, args.workers)
-    results["command"] = "python -m tsmask_lite.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
+    results["command"] = "python -m tsmask_lite.experiments.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
     write_json_atomic(args.json, results)
     for variant, stats in results["variants"].items():
         print(f"{variant:>14}: " + ", ".join(f"{k} {v['mean']:.4f}" for k, v in stats.items()))

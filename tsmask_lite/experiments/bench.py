@@ -1,0 +1,135 @@
+"""``python -m tsmask_lite.bench --json PATH``: how fast a chunk is produced, four ways.
+
+For one observation of the LIBERO-mini interface, the latency of producing one T x D action chunk:
+``remask_ms`` (ReMask, VLM run once, its per-layer task/AQ keys and values cached across the I
+iterations), ``naive_remask_ms`` (the same, recomputing VLM and keys every iteration), ``ar_ms``
+(the same T x D tokens one at a time with a key-value cache: T * D passes) and ``regression_ms``
+(an L1-regression head in one pass). Medians over ``--repeats`` rounds after warm-up (each round
+times the four in turn, so load changes on a shared machine hit all four alike), on one thread
+and on all threads; also ReMask time against I, training steps per second of the TS-Mask loss,
+the process's peak memory, and ``realtime_factor``: compute time per second of robot time when
+``execute`` of the T actions run per chunk at the environment's control rate (rendering not counted).
+``host_reference_ms`` times a fixed workload that does not depend on this code
+(``timing.host_reference_work``) in the same rounds: runs on different days compare only where it
+is about the same (the host's speed has varied up to 4x).
+Latency does not depend on the weights: the TS-Mask model is the shipped policy when it exists,
+the two baseline heads are freshly initialised at the same width and depth. ReMask decodes as the
+policy does (its header: sampled tokens for the shipped one); the autoregressive head decodes greedily,
+its better setting in the evaluation (and the cheaper one, so the speed-up is not flattered).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+from pathlib import Path
+
+import torch
+
+from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
+from tsmask_lite.experiments.timing import host_reference_work, interleaved_median_ms, median_ms
+from tsmask_lite.pipeline.policy import TSMaskPolicy
+from tsmask_lite.utils.atomic import write_json_atomic
+
+CONTROL_TIMESTEP = 0.05          # seconds per action (tsmask_lite.envs.tasks.CONTROL_TIMESTEP)
+SHIPPED = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
+
+
+def observation(policy: TSMaskPolicy, batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+    """A random observation batch of the policy's input shape."""
+    g = torch.Generator().manual_seed(seed)
+    cfg = policy.model.backbone.config
+    obs = {cam: torch.randint(0, 256, (batch, 3, cfg.image_size, cfg.image_size), generator=g, dtype=torch.uint8)
+           for cam in cfg.cameras}
+    obs["proprio"] = torch.rand(batch, cfg.proprio_dim, generator=g)
+    text = [" ".join(policy.words.vocabulary[2:2 + 6])] * batch
+    obs["instruction_ids"], obs["instruction_padding"] = policy.words.encode(text)
+    return obs
+
+
+def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = (1, 2, 4, 8, 16),
+              train_batch: int = 32) -> dict:
+    """All measurements as a dict (see the module docstring)."""
+    model = policy.model.eval()
+    cfg = model.expert.config
+    torch.manual_seed(0)
+    ar = AutoregressiveHead(cfg.T, cfg.D, cfg.width, cfg.num_layers, cfg.num_heads, cfg.num_bins).eval()
+    regression = RegressionHead(cfg.T, cfg.D, model.backbone.width).eval()
+    obs = observation(policy)
+    I = policy.num_iters
+
+    noise = torch.Generator().manual_seed(0)
+
+    @torch.inference_mode()
+    def remask(cached: bool = True, num_iters: int = I) -> torch.Tensor:     # as the policy decodes (its header)
+        return model.decode(obs, num_iters=num_iters, cached=cached, greedy=policy.greedy,
+                            temperature=policy.temperature, generator=noise)
+
+    @torch.inference_mode()
+    def autoregressive() -> torch.Tensor:
+        return ar.decode(model.backbone(obs))
+
+    @torch.inference_mode()
+    def regress() -> torch.Tensor:
+        return regression(model.backbone(obs))
+
+    all_threads = torch.get_num_threads()
+    result: dict = {"T": cfg.T, "D": cfg.D, "num_iters": I, "execute": policy.execute, "repeats": repeats,
+                    "threads_all": all_threads}
+    for label, threads in (("1_thread", 1), ("all_threads", all_threads)):
+        timed = interleaved_median_ms({"remask_ms": remask, "naive_remask_ms": lambda: remask(cached=False),
+                                       "ar_ms": autoregressive, "regression_ms": regress,
+                                       "host_reference_ms": host_reference_work}, repeats, 5, threads)
+        result[label] = {name: stats["median"] for name, stats in timed.items()}
+    one = result["1_thread"]
+    result.update(one)                       # the headline keys: one thread, default I
+    result["remask_vs_ar_speedup"] = one["ar_ms"] / one["remask_ms"]
+    result["cached_vs_naive_speedup"] = one["naive_remask_ms"] / one["remask_ms"]
+    robot_seconds = policy.execute * CONTROL_TIMESTEP
+    result["realtime_factor"] = one["remask_ms"] / 1000 / robot_seconds
+    by_iters = interleaved_median_ms({str(i): lambda i=i: remask(num_iters=i) for i in iters}, max(10, repeats // 5), 2, 1)
+    result["remask_ms_by_iters"] = {i: stats["median"] for i, stats in by_iters.items()}
+    g = torch.Generator().manual_seed(0)
+    batch = observation(policy, train_batch)
+    targets = torch.randint(0, cfg.num_bins, (train_batch, cfg.T, cfg.D), generator=g)
+    actions = policy.tokenizer.decode(targets)            # the normalised chunk, for the auxiliary loss
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+    def train_step() -> None:
+        loss = model.loss(batch, targets, generator=g, actions=actions)["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    model.train()
+    step_ms = median_ms(train_step, max(5, repeats // 10), 2, all_threads)["median"]
+    model.eval()
+    result["train_steps_per_s"] = {"batch": train_batch, "threads": all_threads, "value": 1000 / step_ms}
+    result["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line entry point."""
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED)
+    parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be positive")
+    policy, _ = TSMaskPolicy.load(args.checkpoint)
+    result = run_bench(policy, args.repeats)
+    result["checkpoint"] = os.path.relpath(args.checkpoint)        # no machine-specific prefix in the JSON
+    result["command"] = "python -m tsmask_lite.bench " + " ".join(sys.argv[1:] if argv is None else argv)
+    print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=1))
+    if args.json:
+        write_json_atomic(args.json, result)
+
+
+if __name__ == "__main__":
+    main()

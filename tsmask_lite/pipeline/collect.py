@@ -1,0 +1,195 @@
+"""``python -m tsmask_lite.collect``: demonstrations from the scripted experts on the LIBERO-mini tasks.
+
+``--out DIR --episodes-per-task N --seed S [--workers K]`` writes one compressed ``.npz`` per episode
+(front and wrist images, proprioception, the expert's actions, instruction, success flag), each
+written atomically, skipping episodes already on disk (so an interrupted run resumes), then
+``manifest.json``: schema version, the normalisation statistics of all actions, the command and
+seed, and the episode list. Demonstrations are DART-style: the executed action is the expert's
+plus Gaussian noise (``--noise``), the recorded label is the expert's clean action, so the data
+show recoveries from small errors with correct labels. Evaluation episodes end on success, at the
+first step with the suction off; recording goes on for ``--post-success-steps`` more steps (the
+expert's release and rise), so a policy sees more than one "release" label per stage.
+
+``--expert-check --episodes-per-task N --seed S --json PATH`` runs every task's expert on N layouts
+(seeds S, S+1, ...) without saving anything and writes
+``{"tasks": {"suite/task": {"success_rate": ..., "episodes": N, "mean_steps": ...}}, ...}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from tsmask_lite.utils.atomic import save_npz_atomic, write_json_atomic
+from tsmask_lite.utils.recipe import parse_with_recipe
+from tsmask_lite.utils.runtime import configure_rendering
+
+
+def expert_check(tasks: list[str], episodes: int, seed: int) -> dict:
+    """Success rate and mean episode length of each task's expert over ``episodes`` seeds."""
+    from tsmask_lite.envs import make
+    from tsmask_lite.envs.experts import run_expert
+
+    results = {}
+    start = time.perf_counter()
+    for name in tasks:
+        env = make(name, seed=seed)
+        outcomes = [run_expert(env, seed + k) for k in tqdm(range(episodes), desc=name, leave=False)]
+        results[name] = {"success_rate": sum(ok for ok, _ in outcomes) / episodes, "episodes": episodes,
+                         "mean_steps": sum(n for _, n in outcomes) / episodes,
+                         "failed_seeds": [seed + k for k, (ok, _) in enumerate(outcomes) if not ok]}
+    return {"tasks": results, "seed": seed, "seconds": round(time.perf_counter() - start, 1),
+            "command": "python -m tsmask_lite.collect " + " ".join(sys.argv[1:])}
+
+
+def episode_seed(seed: int, task_index: int, episode: int) -> int:
+    """The layout seed of episode ``episode`` of the ``task_index``-th task (distinct across tasks)."""
+    return seed + 100_000 * task_index + episode
+
+
+def episode_path(out: Path, task: str, episode: int) -> Path:
+    """Where one episode's file lives: ``out/episodes/suite__task__0007.npz``."""
+    return out / "episodes" / f"{task.replace('/', '__')}__{episode:04d}.npz"
+
+
+POST_SUCCESS_STEPS = 6
+
+
+def record_episode(env, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
+    """One DART-style expert episode: execute expert action + noise, record the clean action; keep
+    recording ``post_success_steps`` steps after the task first succeeds (or until the time limit)."""
+    import numpy as np
+
+    from tsmask_lite.envs.experts import ScriptedExpert
+
+    if post_success_steps < 0:
+        raise ValueError(f"post_success_steps must be >= 0, got {post_success_steps}")
+    env.random_state.seed(seed)
+    env.task.terminate_on_success = False
+    try:
+        timestep = env.reset()
+        rng = np.random.default_rng(seed)
+        expert = ScriptedExpert(env.task, rng)
+        frames = {"front": [], "wrist": [], "proprio": [], "actions": [], "qpos": []}
+        after_success = 0
+        while not timestep.last() and after_success <= post_success_steps:
+            action = expert.act(env.physics)
+            frames["qpos"].append(env.physics.data.qpos.copy())
+            for key in ("front", "wrist", "proprio"):
+                frames[key].append(timestep.observation[key])
+            frames["actions"].append(action.astype(np.float32))
+            executed = action.copy()
+            executed[:3] = np.clip(executed[:3] + rng.normal(0, noise, 3), -1, 1)
+            timestep = env.step(executed)
+            after_success += after_success > 0 or env.task.success(env.physics)
+    finally:
+        env.task.terminate_on_success = True
+    # success as evaluation counts it (an episode ends the first time the task is solved), so that what the
+    # tail does afterwards (the noisy rise can knock a stacked cube) does not drop the demonstration
+    return {"front": np.stack(frames["front"]), "wrist": np.stack(frames["wrist"]),
+            "proprio": np.stack(frames["proprio"]).astype(np.float32), "actions": np.stack(frames["actions"]),
+            "qpos": np.stack(frames["qpos"]),
+            "success": np.array(after_success > 0), "instruction": np.array(env.task.instruction),
+            "task": np.array(env.task.spec.name),
+            "seed": np.array(seed)}
+
+
+def _collect_job(job: tuple) -> str:
+    task, episode, seed, noise, image_size, out, post_success_steps = job
+    from tsmask_lite.envs import make
+
+    path = episode_path(Path(out), task, episode)
+    if not path.exists():
+        env = make(task, seed=seed, image_size=image_size)
+        save_npz_atomic(path, record_episode(env, seed, noise, post_success_steps))
+    return str(path)
+
+
+def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int = 64,
+            workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
+    """Record ``episodes`` demonstrations per task into ``out`` (resuming), then write the manifest."""
+    import numpy as np
+
+    from tsmask_lite.pipeline.data import SCHEMA_VERSION, load_episode
+    from tsmask_lite.tokenizer import ActionNormalizer
+
+    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps)
+            for i, t in enumerate(tasks) for k in range(episodes)]
+    todo = [j for j in jobs if not episode_path(out, j[0], j[1]).exists()]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes")
+    if workers > 1:
+        import multiprocessing as mp
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for _ in pool.imap_unordered(_collect_job, todo):
+                bar.update()
+    else:
+        for job in todo:
+            _collect_job(job)
+            bar.update()
+    bar.close()
+    paths = [episode_path(out, t, k) for t, k, *_ in jobs]
+    episodes_meta, actions, instructions = [], [], set()
+    for path in paths:
+        ep = load_episode(path)
+        actions.append(ep["actions"])
+        instructions.add(str(ep["instruction"]))
+        episodes_meta.append({"file": str(path.relative_to(out)), "task": str(ep["task"]), "steps": len(ep["actions"]),
+                              "success": bool(ep["success"]), "seed": int(ep["seed"])})
+    manifest = {"schema_version": SCHEMA_VERSION, "image_size": image_size, "noise": noise, "seed": seed,
+                "post_success_steps": post_success_steps,
+                "episodes_per_task": episodes, "tasks": tasks,
+                "normalizer": ActionNormalizer.fit(np.concatenate(actions), method="quantile").to_dict(),
+                "instructions": sorted(instructions),
+                "command": "python -m tsmask_lite.collect " + " ".join(sys.argv[1:]), "episodes": episodes_meta}
+    write_json_atomic(out / "manifest.json", manifest)
+    return manifest
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line entry point."""
+    parser = argparse.ArgumentParser(prog="python -m tsmask_lite.collect", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--expert-check", action="store_true", help="run the experts without saving")
+    parser.add_argument("--out", type=Path, default=None, help="dataset folder (required unless --expert-check)")
+    parser.add_argument("--episodes-per-task", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
+    parser.add_argument("--noise", type=float, default=0.3, help="std of the executed-action noise (DART)")
+    parser.add_argument("--post-success-steps", type=int, default=POST_SUCCESS_STEPS,
+                        help="steps recorded after the task first succeeds (the release and rise)")
+    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="recipe JSON (e.g. configs/policy.json): its 'collect' section sets the defaults")
+    args = parse_with_recipe(parser, argv, "collect")
+    if args.episodes_per_task < 1:
+        parser.error("--episodes-per-task must be positive")
+    if not args.expert_check and args.out is None:
+        parser.error("give --out DIR to collect demonstrations, or --expert-check")
+    configure_rendering()
+    from tsmask_lite.envs import list_tasks
+    tasks = args.tasks or list_tasks()
+    unknown = [t for t in tasks if t not in list_tasks()]
+    if unknown:
+        parser.error(f"unknown task(s) {unknown}; valid tasks: {', '.join(list_tasks())}")
+    if args.expert_check:
+        results = expert_check(tasks, args.episodes_per_task, args.seed)
+        for name, r in results["tasks"].items():
+            print(f"{name:>42}: success {r['success_rate']:.2f} over {r['episodes']} episodes, {r['mean_steps']:.0f} steps")
+        if args.json:
+            write_json_atomic(args.json, results)
+        return
+    start = time.perf_counter()
+    manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size, args.workers,
+                       args.post_success_steps)
+    ok = sum(e["success"] for e in manifest["episodes"])
+    print(f"{len(manifest['episodes'])} episodes ({ok} successful) in {args.out} after {time.perf_counter() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
