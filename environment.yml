@@ -28,6 +28,7 @@ dependencies:
       - nbconvert>=7.10
       - pyyaml>=6.0
       - packaging>=23.0
+      - "tomli>=2.0; python_version < '3.11'"
       - zstandard>=0.22
       - ruff>=0.17.5,<0.18
       - transformers>=4.40

@@ -7,11 +7,15 @@ import inspect
 import json
 import pkgutil
 import re
-import tomllib
 from pathlib import Path
 
 import pytest
 import yaml
+
+try:
+    import tomllib
+except ModuleNotFoundError:          # Python 3.10
+    import tomli as tomllib
 from packaging.requirements import Requirement
 
 import tsmask_lite
