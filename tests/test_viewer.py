@@ -98,9 +98,8 @@ def test_browser_renders_the_3d_scene(episode, tmp_path):
                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
                    "--enable-unsafe-swiftshader", "--window-size=1280,800",
                    f"--screenshot={shot}", viewer.url]
-        # software WebGL on a loaded machine can stall, or shoot before the scene has arrived (seen in a full
-        # CI run on 2026-12-16, both of two shots empty; the test alone passed; on 2026-12-17 all three 10 s shots
-        # were empty on a slowed host): up to three shots, each given twice the virtual time of the one before
+        # software WebGL on a loaded machine can stall or shoot before the scene has arrived, so the test takes
+        # up to three shots, each given twice the virtual time of the one before
         shots = 3
         for attempt in range(shots):
             budget = f"--virtual-time-budget={10000 * 2 ** attempt}"

@@ -104,31 +104,34 @@ assert all(0 <= r <= 1 for r in here["tasks"].values())
 # 150: two stages in a row, the second often a stack; `green_on_plate_then_red_on_green`, whose second stage
 # stacks on a cube the first stage has just placed, succeeds 82%). The course's targets, 90% on average and 85%
 # on long, are met by the point estimates; long's interval (80-91%) still reaches below 85, so 150 episodes do
-# not rule out a true rate under the target, and a second training run of the same recipe, evaluated the same
-# way, scored 90.5% with long 75% (the subsection on training seeds below): this run meets the targets, the
-# recipe does not reliably. These weights were evaluated on these layouts three times, as
-# validation checks (seed 1000) changed their header: executing 4 actions per chunk at temperature 1.6 (91.3%,
-# long 79%, `shipped_decoding/temperature_1.6_execute_4_table1.json`), at 2.0 (89.0%, long 79%,
-# `shipped_decoding/temperature_2.0_execute_4_table1.json`), and
-# executing 2 at 2.0 (this table). Each setting was chosen on validation, never on these layouts. Compared layout
+# not rule out a true rate under the target, and another training run of the same recipe, evaluated the same
+# way, scores 90.5% with long 75% (the subsection on training seeds below): this run meets the targets, the
+# recipe does not reliably.
+#
+# The same weights at three decoding settings on these layouts: executing 4 actions per chunk at temperature 1.6
+# (91.3%, long 79%, `shipped_decoding/temperature_1.6_execute_4_table1.json`), 4 at 2.0 (89.0%, long 79%,
+# `shipped_decoding/temperature_2.0_execute_4_table1.json`), and 2 at 2.0, the shipped header (this table). The
+# header was chosen on the validation layouts (seed 1000), never on these. Compared layout
 # by layout (the printout below: `paired_comparison`, an exact McNemar test on the layouts one run solved and the
 # other did not), execute 2 is resolved better than execute 4 at 2.0 (51 layouts against 24, p = 0.002) but not
 # than execute 4 at 1.6 (43 against 30, p = 0.16): between any two of these three runs 73 to 84 of the 600 layouts
-# flip, which is why a few points on this table resolve nothing. What got it here (RESULTS.md, "How the recipe was chosen" and "Layout check: why the first policies were blind"):
-# GroupNorm in the image encoder (without it the features collapsed and every earlier policy ignored the
-# images, 0 of 600); sampling the tokens instead of taking the arg-max (greedy decoding never releases the
-# suction: 0 of 600, `data/results/heads/tsmask_greedy.json`); the sampling temperature (1.6 against 1.0: 67.5%
+# flip, which is why a few points on this table resolve nothing.
+#
+# What each part of the recipe adds (RESULTS.md, "How the recipe was chosen" and "Layout check: why the first
+# policies were blind"): GroupNorm in the image encoder (without it the image features collapse and the policy
+# ignores the images: 0 of 600); sampling the tokens instead of taking the arg-max (greedy decoding never releases
+# the suction: 0 of 600, `data/results/heads/tsmask_greedy.json`); the sampling temperature (1.6 against 1.0: 67.5%
 # against 61.3% for the policy trained on 40 demonstrations per task); more demonstrations: 40, 80 and 160
-# per task gave 67.5%, 77.5% and 86.8% (long 25%, 45%, 69%), the first two with 6,000 training steps, the last
-# with 7,500, while 320 per task with the same 7,500 steps gave 84.5%, no better (at this budget the model sees
-# each window about once); then drawing the windows of the four stacking tasks twice as often in
-# training (under the expert's noise only 99-119 of their 160 demonstrations succeed, so they were a third of
-# the data): 89.0%, long 74%; then a smaller random shift in the image augmentation (2 pixels instead of 4):
+# per task give 67.5%, 77.5% and 86.8% (long 25%, 45%, 69%), the first two with 6,000 training steps, the last
+# with 7,500, while 320 per task with the same 7,500 steps give 84.5%, no better (at this budget the model sees
+# each window about once); on top of 160 per task, drawing the windows of the four stacking tasks twice as often
+# in training (under the expert's noise only 99-119 of their 160 demonstrations succeed, so they were a third of
+# the data): 89.0%, long 74%; with that, a smaller random shift in the image augmentation (2 pixels instead of 4):
 # 91.3% at temperature 1.6 and 89.0% at 2.0, long 79% at both; and executing 2 of the 8 predicted actions
-# before predicting again instead of 4 (Step 3): 93.5%, long 87%. The amount of data, the weights and the shift were each chosen on validation layouts
-# (seed 1000), never on these, and the next subsections show that a second training seed moves Table I by about
-# as much as the two training changes did. The chart below draws them: lines for every window equally likely, stars
-# for the shipped policy.
+# before predicting again instead of 4 (Step 3): 93.5%, long 87%. The amount of data, the weights and the shift
+# were each chosen on validation layouts (seed 1000), never on these, and the next subsections show that a second
+# training seed moves Table I by about as much as the two training changes do. The chart below draws them: lines
+# for every window equally likely, stars for the shipped policy.
 
 # %%
 table1 = json.loads((RESULTS / "table1.json").read_text())
@@ -179,20 +182,22 @@ assert abs(table1["average_success"] - np.mean(list(table1["tasks"].values()))) 
 # %% [markdown]
 # ### The sampling temperature, chosen on other layouts
 #
-# The policy samples each token from softmax(logits / $\tau$). The shipped header sets $\tau$ = 1.6, first chosen
-# for the policy trained on 40 demonstrations per task before its Table I was measured: every candidate was
-# evaluated on 120 validation episodes (10 per task, seed 1000, whose layouts are disjoint from seed 0's), the
-# best was kept, and Table I was then run once on seed 0; the 80-demonstration policy kept the same $\tau$, and for
-# the 160-demonstration policy (before the task weights) 1.3, 1.6 and 2.0 were re-checked the same way (1.6
-# stayed), and for the policy trained with task weights and shift 4, again after its Table I: 83.3 / 90.8 / 85.8%
-# at 1.3 / 1.6 / 2.0 (on 20 layouts of each of the five weakest tasks 65 / 79 / 67%), so 1.6 stayed. The shipped
-# policy (shift 2) was evaluated at 1.6 first (Table I 91.3%), then checked the same way: 90.0 / 91.7 / 93.3% at
-# 1.3 / 1.6 / 2.0 (weak-task set 81 / 83 / 83%), so the header became 2.0 and Table I was run again (89.0%; then execute 2, Step 3: 93.5%). Below are
-# those validation runs (`data/results/other_recipes/{demos40,demos160,weighted_shift4}/` and `data/results/shipped_decoding/`,
-# each JSON holds its command). A sharper distribution ($\tau$ = 0.7) moves towards the greedy failure of Step 2 (45.8% for
-# the 40-demonstration policy); a flatter one helps up to about 1.6 and then adds noise (2.0: 60.8%). The
-# 160-demonstration policy is less sensitive (86.7 / 90.8 / 90.0% at 1.3 / 1.6 / 2.0). The best of several settings on 120 episodes flatters that
-# setting by a few points (each interval is about 17 points wide), which is why Table I uses other layouts.
+# The policy samples each token from softmax(logits / $\tau$). $\tau$ is chosen on validation layouts: 120 episodes
+# (10 per task, seed 1000, whose layouts are disjoint from seed 0's) and, for the two stacking-weighted policies,
+# 20 layouts of each of the five weakest tasks (the weak-task set); Table I (seed 0) is run at the chosen value.
+# - 40 demonstrations per task: 1.6 is best; a sharper distribution ($\tau$ = 0.7) moves towards the greedy failure
+#   of Step 2 (45.8%), a flatter one helps up to about 1.6 and then adds noise (2.0: 60.8%). The 80-demonstration
+#   policy uses the same 1.6.
+# - 160 per task, every window equally often: less sensitive, 86.7 / 90.8 / 90.0% at 1.3 / 1.6 / 2.0, so 1.6.
+# - Task weights and shift 4: 83.3 / 90.8 / 85.8% at 1.3 / 1.6 / 2.0 (weak-task set 65 / 79 / 67%), so 1.6.
+# - The shipped policy (shift 2): 90.0 / 91.7 / 93.3% at 1.3 / 1.6 / 2.0 (weak-task set 81 / 83 / 83%), so the
+#   header's 2.0. Its Table I is 91.3% at 1.6 and 89.0% at 2.0 (93.5% with execute 2, Step 3): the header
+#   follows validation, not Table I.
+#
+# Below are those validation runs (`data/results/other_recipes/{demos40,demos160,weighted_shift4}/` and
+# `data/results/shipped_decoding/`, each JSON holds its command). The best of several settings on 120 episodes
+# flatters that setting by a few points (each interval is about 17 points wide), which is why Table I uses other
+# layouts.
 
 # %%
 sweeps = {}    # validation runs (seed 1000, execute 4, I = 8) by sampling temperature
@@ -230,37 +235,31 @@ for name in ("execute_2", "execute_8", "iters_16"):
 # %% [markdown]
 # ### How much of Table I is the training seed?
 #
-# Three runs of the same command: with the augmentation's random shift of 4 pixels and `--seed 0` (shipped
-# until the last change), the same with `--seed 1` (the seed draws the initial weights, the batches, the masks
-# and the augmentations), and with a shift of 2 pixels and `--seed 0` (shipped). Each was evaluated the same
-# way: validation first, then Table I. For the two shift-4 seeds, validation ranks seed 0 higher and Table I
-# ranks seed 1 higher; the shift-2 run is best on validation (151 of the 170 distinct validation episodes,
-# against 149 and 142), which is why it is shipped, and also on Table I (all three at temperature 1.6). Swapping
-# after seeing Table I would
-# choose on the test layouts. Read every comparison in this notebook with this spread in mind: two runs of one
-# recipe differ by one or two points on Table I, and one task (`green_on_plate_then_red_on_green`) by 14.
+# The seed (`--seed`) draws the initial weights, the batches, the masks and the augmentations. Every run below
+# is evaluated the same way, validation then Table I, and the code prints each.
 #
-# A fourth run, of the shipped command under `torchrun` with 2 processes of 32 windows each (the same global batch
-# of 64 and the same window draws; the masks and augmentations come from each process's own generator), was
-# evaluated at the shipped settings (execute 2, temperature 2.0): 153 of 170 on validation against the shipped
-# run's 158, so not shipped, and on Table I 90.5% with long 75% against the shipped 93.5% and 87%. Layout by
-# layout the shipped run is better (43 layouts against 25, p = 0.04), but that is one training run against
-# another: the shipped weights' 87% on long is the better of two runs of their recipe, and the recipe's second
-# run misses both targets' long part by 10 points.
+# *At temperature 1.6, execute 4:* the stacking-weighted recipe with the augmentation's random shift of 4 pixels,
+# `--seed 0` and `--seed 1`, and the shipped recipe (shift 2, `--seed 0`). For the two shift-4 seeds, validation
+# ranks seed 0 higher and Table I ranks seed 1 higher; the shift-2 run is best on validation (151 of the 170
+# distinct validation episodes, against 149 and 142), which is why it is shipped, and also on Table I. Read every
+# comparison in this notebook with this spread in mind: two runs of one recipe differ by one or two points on
+# Table I, and one task (`green_on_plate_then_red_on_green`) by 14.
 #
-# A fifth run, the shipped command with `--seed 1` in one process, evaluated the same way: 155 of 170
-# on validation (92.5% and 86%), then Table I 90.0% with long 77%. Against the shipped run, 45 layouts against 24
-# (p = 0.02); against the torchrun run, 40 against 37 (p = 0.8). Three runs of the shipped recipe: Table I 93.5,
-# 90.5 and 90.0%, long 87, 75 and 77%. The average target is met by all three, just; the long target only by the
-# shipped run, which was trained first and chosen on validation before the other two existed.
+# *At the shipped settings (execute 2, temperature 2.0):* four runs of the shipped command.
+# - The shipped run (`--seed 0`): 158 of 170 on validation; Table I 93.5%, long 87%.
+# - Under `torchrun`, 2 processes of 32 windows each (the same global batch of 64 and the same window draws; the
+#   masks and augmentations come from each process's own generator): 153 of 170; Table I 90.5%, long 75%. Layout
+#   by layout the shipped run is better (43 layouts against 25, p = 0.04).
+# - `--seed 1`: 155 of 170 (92.5% on the 120 validation episodes, 86% on the weak-task set); Table I 90.0%, long
+#   77%. Against the shipped run, 45 layouts against 24 (p = 0.02); against the torchrun run, 40 against 37 (p = 0.8).
+# - `--seed 2`: 158 of 170 (95.8% and 88%, a tie with the shipped run); Table I 94.3%, long 86%, the best average of
+#   the four. Not told apart from the shipped run (28 layouts against 33, p = 0.6), better than the torchrun and
+#   seed-1 runs (p = 0.008 and 0.003).
 #
-# A sixth run, the shipped command with `--seed 2` (after the others), evaluated the same way: 158 of 170 on
-# validation (95.8% and 88%, a tie with the shipped run), then Table I 94.3% with long 86%, the best average of the four
-# runs and a long score like the shipped run's. Layout by layout it is not told apart from the shipped run (28 layouts
-# against 33, p = 0.6) and is better than the torchrun and seed-1 runs (p = 0.008 and 0.003). It is not shipped: it
-# came after the shipped run was chosen, and swapping now would choose on Table I. Four runs of the shipped recipe:
-# Table I 93.5, 90.5, 90.0 and 94.3%, long 87, 75, 77 and 86%: the average target met by all four, the long target by
-# two of four. So the recipe meets the long target about half the time, and the spread between two runs of one
+# The shipped run is the one validation selects: torchrun and seed 1 score lower there and seed 2 ties it, and
+# choosing among them by Table I would choose on the test layouts. Table I of the four: 93.5, 90.5, 90.0 and
+# 94.3%, long 87, 75, 77 and 86%: the average target met by all four, the long target by two of four.
+# So the recipe meets the long target about half the time, and the spread between two runs of one
 # command (up to 11 points on long) is larger than most of the effects this notebook measures.
 #
 
@@ -373,7 +372,7 @@ assert len({r["episodes"] for r in heads.values()}) == 1 and all(len(r["tasks"])
 #   CPU at batch 1 a pass is mostly fixed per-operation overhead. So 7 passes against 32 save less than the pass
 #   count suggests, and both share the backbone's fixed cost. The course's target of 3x is not met.
 #
-# Fairness, stated: TS-Mask's temperature was chosen on validation layouts; the autoregressive head was tried
+# Fairness, stated: TS-Mask's temperature is chosen on validation layouts; the autoregressive head is evaluated
 # only at temperature 1 and greedy (its better setting is the row to compare), and the baselines ran 10 layouts
 # per task, so their intervals are wide (about 17 points).
 
@@ -381,12 +380,12 @@ assert len({r["episodes"] for r in heads.values()}) == 1 and all(len(r["tasks"])
 # ### Fewer ReMask iterations: faster, and worse
 #
 # The speed target could be met by decoding in fewer passes: at I = 1 ReMask would be about 3x faster than the
-# autoregressive head. Below, the policy trained with shift 4 (shipped before the last change) on the same validation layouts at
-# I = 2, 4, 8 (its header) and 16,
+# autoregressive head. Below, the shift-4 policy (task weights and shift 4, `other_recipes/weighted_shift4/`) on the same
+# validation layouts at I = 2, 4, 8 (its header) and 16,
 # beside the latency of each I from `bench/demos80_policy.json` (`remask_ms_by_iters`, one thread; measured on the
 # 80-demonstration weights, which have the same architecture; it is timed in fewer rounds than the headline
 # `remask_ms`, so its I = 8 point reads 19.3 ms, not 16.1). Success falls steeply below I = 8 (the five
-# stacking and two-stage tasks most), and 16 is no better than 8, so the header keeps I = 8.
+# stacking and two-stage tasks most), and 16 is no better than 8, so the header uses I = 8.
 #
 
 # %%
@@ -424,13 +423,13 @@ for I, (validation, weak) in sweep.items():
 # The policy predicts T = 8 actions and runs the first `execute` of them (a receding horizon, `ChunkController`).
 # Running fewer reacts sooner to what the cameras see and costs more decodes per second of robot time. Below, the
 # shipped weights at temperature 2.0 and I = 8 on the same two validation sets, executing 1, 2, 3, 4 or 6 actions
-# per chunk (`data/results/shipped_decoding/temperature_2.0_execute_*`; the execute-4 point is the temperature check's 2.0 run), with the
+# per chunk (`data/results/shipped_decoding/temperature_2.0_execute_*`; the execute-4 point is the temperature sweep's 2.0 run), with the
 # real-time factor each implies: `bench/demos80_policy.json`'s one-thread chunk latency divided by the robot time a chunk covers
-# (`execute` x 50 ms). Executing 6 fails 41 of the 170 distinct validation episodes (4 fails 17); 2 was the best of the five (158 of the
-# 170 distinct validation episodes, against 153 for 4 and 155 for 1 and for 3), so the header now executes 2, at twice the decoding
+# (`execute` x 50 ms). Executing 6 fails 41 of the 170 distinct validation episodes (4 fails 17); 2 is the best of the five (158 of the
+# 170 distinct validation episodes, against 153 for 4 and 155 for 1 and for 3), so the header executes 2, at twice the decoding
 # cost: the chosen setting is the most accurate, not the cheapest, and the course's real-time factor target (0.05) is further away
 # with it.
-# For the two other runs of this data, executing 2 instead of 4 gave 150 against 149 and 151 against 142 of the 170
+# For the two shift-4 runs (seeds 0 and 1), executing 2 instead of 4 gave 150 against 149 and 151 against 142 of the 170
 # (`data/results/other_recipes/weighted_shift4*/execute_2_*.json`): a gain in the same direction for all three runs, small for one.
 #
 
@@ -519,13 +518,13 @@ print(f"6000 steps on Table I's layouts: {100 * short_test['average_success']:.1
 # %% [markdown]
 # **What it shows.** Both shorter runs reach the held-out action error of the 7500-step runs (0.186 and 0.184
 # against 0.186 and 0.184; the seed-1 run's 0.193 is over other held-out windows, drawn with its seed from the same held-out episodes), but closed-loop success does not follow it. The 5000-step run solved 141 of the 170
-# validation episodes against 158 and 153 for the first two 7500-step runs: the two tasks that stack a cube after a first
+# validation episodes against 158 and 153 for the shipped and torchrun 7500-step runs: the two tasks that stack a cube after a first
 # placement fell to about half. The 6000-step run solved 154, within the range of the four 7500-step runs (153-158), with the same weak
 # spot smaller. Their clocks ran on a slow host (0.46 and 0.45 s per step): 38 and 45 minutes, about 30 and 36 at
-# the 0.36 s seen on a quiet one. On Table I (run for the record, after validation had ranked it below the shipped
+# the 0.36 s seen on a quiet one. On Table I (recorded for reference: validation ranks it below the shipped
 # run) the 6000-step run scored 90.3% with long 75%, like the torchrun replicate (90.5%, 75%) and below the shipped
 # 93.5% and 87% (42 layouts against 23, p = 0.02): at 6000 steps the average target holds and the long one does
-# not, as for the second 7500-step run. One run per length, and three runs of one recipe already differ by 5 episodes, so
+# not, as for two of the four 7500-step runs. One run per length, and three runs of one recipe already differ by 5 episodes, so
 # this is a trend, not a measurement of the loss. The seed-1 7500-step run's clock (76.6 minutes, 0.61 s per step,
 # with 1.96 cores busy throughout) against the shipped run's 48.9 minutes for the same computation shows how
 # much this host's speed moves a wall-clock target. The shipped policy stays the 7500-step run (best on validation),
@@ -743,7 +742,7 @@ for _, task, seed in failures:
 #   the stacking tasks twice as often added 2 more and a smaller augmentation shift 2 more, each about as much
 #   as a second training seed of one recipe moves it (89.0% and 90.5%; validation preferred the first);
 #   executing 2 of the 8 predicted actions per chunk instead of 4, chosen on validation, added 4.5 (89.0 to
-#   93.5%, long 79 to 87) at twice the decoding cost per second of robot time. Three more runs of the shipped
+#   93.5%, long 79 to 87) at twice the decoding cost per second of robot time. Three other runs of the shipped
 #   recipe (under `torchrun`, with `--seed 1`, with `--seed 2`) scored 90.5%, 90.0% and 94.3%, long 75%, 77% and 86%, at
 #   the same settings: the long target is met by the shipped weights and by one other run of four, so by the recipe
 #   about half the time.

@@ -10,8 +10,8 @@ and on all threads; also ReMask time against I, training steps per second of the
 the process's peak memory, and ``realtime_factor``: compute time per second of robot time when
 ``execute`` of the T actions run per chunk at the environment's control rate (rendering not counted).
 ``host_reference_ms`` times a fixed workload that does not depend on this code
-(``timing.host_reference_work``) in the same rounds: runs on different days compare only where it
-is about the same (the host's speed has varied up to 4x).
+(``timing.host_reference_work``) in the same rounds: machine speed varies, so two runs compare only
+where it is about the same; within one run, compare the ratios.
 Latency does not depend on the weights: the TS-Mask model is the shipped policy when it exists,
 the two baseline heads are freshly initialised at the same width and depth. ReMask decodes as the
 policy does (its header: sampled tokens for the shipped one); the autoregressive head decodes greedily,

@@ -1,7 +1,7 @@
 """Wall-clock timing for the notebooks and benchmarks: medians over repeats, after warm-up.
 
-This machine is shared and noisy, so every number is a median of several runs; compare two things
-only when they were measured in the same run.
+Timings are noisy and machine speed varies, so every number is a median of several runs; compare two
+things only when they were measured in the same run.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def host_reference_work() -> float:
     """A fixed piece of work that stands for the host's speed, not the code's: 400 element-wise
     operations on 64 numbers, 20 products of 64 x 64 matrices and a 2,000-step Python loop, the mix of
     dispatch overhead and small compute that a batch-1 decoding pass is. Timed beside a benchmark, it
-    tells whether two runs saw the same machine: this shared host's speed has varied up to 4x."""
+    tells whether two runs saw a machine of the same speed (machine speed varies from run to run)."""
     x, m = _REFERENCE_SMALL, _REFERENCE_MATRIX
     for _ in range(200):
         x = (x * 0.5).add_(0.25)
