@@ -96,8 +96,9 @@ assert all(0 <= r <= 1 for r in here["tasks"].values())
 # The shipped policy on every task, 50 held-out layouts each. The intervals are 95% Wilson score intervals of a
 # binomial rate; with 150 episodes per suite they are still several points wide, so differences of a point or two
 # between suites mean little. The paper's numbers are on LIBERO with a 0.5B pretrained backbone and many more
-# demonstrations; ours are on LIBERO-mini with a 607k-parameter model trained from scratch in 44-57 minutes on two
-# CPU cores (three runs of its command, the same weights each time; 44.1 on the quietest host).
+# demonstrations; ours are on LIBERO-mini with a 607k-parameter model trained from scratch on two CPU cores by one command,
+# `python -m tsmask_lite.train --config configs/policy.json` (7,500 steps; 30 to 53 minutes, depending on what else
+# shares the cores: RESULTS.md, "Training time").
 #
 # **What it shows, plainly:** 93.5% on average (561 of 600): nearly every spatial and object episode, and
 # below the paper on goal (89%: the two stacking tasks succeed 86% and 82% of the time) and long (87%, 130 of
@@ -469,16 +470,13 @@ for e, (validation, weak) in by_execute.items():
 # %% [markdown]
 # ### Training time against success: shorter runs
 #
-# The course's target is to train the shipped policy from scratch in under 45 minutes on a 2-core CPU (aim: 30).
-# Its command, 7500 steps of 64 windows, took 48.9 minutes (0.39 s per step); rerun from scratch on this machine it gave the
-# same weights bit for bit twice: in 56.5 minutes on a host that slowed down midway, and in 44.1 minutes (0.35 s per
-# step) on the quietest host seen, so the target is met on a quiet host, by less than a minute (median of the three
-# runs: 48.9). The step is mostly matrix products, attention and convolutions at batch 64 (profiled; the
-# waste found was removed, 5% faster with the same numbers), so the lever left is fewer steps. Below, the same
-# command with `--steps 5000` and with `--steps 6000` (the warm-up and cosine decay fit each run's length;
-# `data/results/shorter_runs/`), evaluated at the shipped settings on the same two validation sets, beside the two
-# 7500-step runs. Minutes are the training loop's own clock (the logged `elapsed_s`; loading the data adds about
-# 25 s), so they depend on how busy the shared host was: the seconds per step say how fast it was.
+# The shipped recipe trains for 7,500 steps of 64 windows. Its time is its seconds per step times the steps: 0.22 to
+# 0.42 s per step on two cores, depending on what else shares them (RESULTS.md, "Training time"), so 30 to 53
+# minutes. The step is mostly matrix products, attention and convolutions at batch 64, so the lever left is fewer
+# steps. Below, the same command with `--steps 5000` and with `--steps 6000` (the warm-up and cosine decay fit each
+# run's length; `data/results/shorter_runs/`), evaluated at the shipped settings on the same two validation sets,
+# beside the four 7500-step runs. Minutes are the training loop's own clock (the logged `elapsed_s`; loading the
+# data adds about 25 s); compare the seconds per step, which say how busy the machine was.
 #
 
 # %%
@@ -520,16 +518,12 @@ print(f"6000 steps on Table I's layouts: {100 * short_test['average_success']:.1
 # against 0.186 and 0.184; the seed-1 run's 0.193 is over other held-out windows, drawn with its seed from the same held-out episodes), but closed-loop success does not follow it. The 5000-step run solved 141 of the 170
 # validation episodes against 158 and 153 for the shipped and torchrun 7500-step runs: the two tasks that stack a cube after a first
 # placement fell to about half. The 6000-step run solved 154, within the range of the four 7500-step runs (153-158), with the same weak
-# spot smaller. Their clocks ran on a slow host (0.46 and 0.45 s per step): 38 and 45 minutes, about 30 and 36 at
-# the 0.36 s seen on a quiet one. On Table I (recorded for reference: validation ranks it below the shipped
+# spot smaller. At the same seconds per step they take two thirds and four fifths of the 7500-step run's time. On Table I (recorded for reference: validation ranks it below the shipped
 # run) the 6000-step run scored 90.3% with long 75%, like the torchrun replicate (90.5%, 75%) and below the shipped
 # 93.5% and 87% (42 layouts against 23, p = 0.02): at 6000 steps the average target holds and the long one does
-# not, as for two of the four 7500-step runs. One run per length, and three runs of one recipe already differ by 5 episodes, so
-# this is a trend, not a measurement of the loss. The seed-1 7500-step run's clock (76.6 minutes, 0.61 s per step,
-# with 1.96 cores busy throughout) against the shipped run's 48.9 minutes for the same computation shows how
-# much this host's speed moves a wall-clock target. The shipped policy stays the 7500-step run (best on validation),
-# which meets the 45-minute target only on a quiet host (44.1 minutes; 48.9 and 56.5 on busier ones); 6000 steps is the
-# shortest run here that validates like the 7500-step ones.
+# not, as for two of the four 7500-step runs. One run per length, and four runs of one recipe differ by up to 5 episodes (153-158), so
+# this is a trend, not a measurement of the loss. The shipped policy stays the 7500-step run (best on validation);
+# 6000 steps is the shortest run here that validates like the 7500-step ones.
 #
 
 # %% [markdown]
