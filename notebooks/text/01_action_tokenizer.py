@@ -301,13 +301,20 @@ assert vq_error.mean() > 5 * uniform_error.mean(), "a chunk codebook loses fine 
 # Fill in `encode_scalar(x)` for $V = 256$: return the integer $j$ with $e_j \le x < e_{j+1}$, and 255 for
 # $x = 1$. Use only arithmetic or a search over edges (no `tok.encode`). Then run the check. It says
 # "correct", shows the first input it gets wrong, or says "not attempted yet" while the stub is untouched.
+#
+# One subtlety is rounding, not the bin rule: `(x + 1) * 128` is computed in floating point, so for an $x$ one float
+# step below an edge (such as $x = -0.3125 - 2^{-54}$, just below $e_{88} = -0.3125$) the product rounds to exactly
+# 88 and lands in the next bin, while a search over the stored edges (the library uses `np.searchsorted`) gives 87.
+# The checker's probes keep at least $10^{-9}$ away from every edge they do not sit on, so either way passes.
 
 # %%
+# EXERCISE: encode_scalar
 def encode_scalar(x: float) -> int:
     # YOUR CODE HERE: the bin index of x in [-1, 1] under the paper's 257 edges
     raise NotImplementedError
 
 
+# %%
 result = check_encode_scalar(encode_scalar)
 print(result)
 assert result.status in ("correct", "not attempted yet"), result.message
