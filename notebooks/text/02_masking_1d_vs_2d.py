@@ -238,18 +238,20 @@ assert len(per_frame["1d_matched"].unique()) > 3, "1D spreads the count over fra
 #
 # ## Exercise · Implement the temporal stage
 #
-# Write `my_temporal_stage(batch, T, ratio, generator)`: for each sample choose $\mathrm{round}(rT)$ frames uniformly at
+# Write `temporal_stage(batch, T, ratio, generator)`: for each sample choose $\mathrm{round}(rT)$ frames uniformly at
 # random and return a bool tensor of shape `(batch, T)`, True for chosen frames. `ratio` is a float or a
 # `(batch,)` tensor. Round half up (`floor(x + 0.5)`), and draw every random number from `generator`.
 # Hint: give each frame a random score (`torch.rand(batch, T, generator=generator)`) and keep the $k$ lowest.
 
 # %%
-def my_temporal_stage(batch, T, ratio, generator=None):
+# EXERCISE: temporal_stage
+def temporal_stage(batch, T, ratio, generator=None):
     # YOUR CODE HERE: a bool (batch, T) tensor with round(r T) True frames per sample
     raise NotImplementedError
 
 
-result = check_temporal_stage(my_temporal_stage)
+# %%
+result = check_temporal_stage(temporal_stage)
 print(result)
 assert result.status in ("correct", "not attempted yet"), result.message
 
