@@ -44,6 +44,7 @@ import torch
 
 from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.bridge import BridgeAttention, RotaryEmbedding
+from tsmask_lite.course.exercises import check_bridge_scores
 from tsmask_lite.course.viz import CYCLE, draw_layer_alignment, plot_attention, plot_curves
 from tsmask_lite.experiments.timing import median_ms
 from tsmask_lite.instruction import WordTokenizer
@@ -150,6 +151,34 @@ assert torch.allclose(alpha.sum(-1), torch.ones(2, 4, n_self), atol=1e-5), "one 
 task_part = alpha[0, :, :, n_self + n_aq:][..., ~out.padding[0, out.task_index]]
 assert torch.allclose(task_part, task_part[..., :1].expand_as(task_part)), "g = 0: equal weight on every task key"
 assert (alpha[0, ..., n_self + n_aq:][..., out.padding[0, out.task_index]] == 0).all(), "padding gets nothing"
+
+
+# %% [markdown]
+# ## Exercise · Write Bridge Attention's weights
+#
+# Fill in `bridge_scores(q, k_self, k_aq, k_task, g)`, the paper's
+#
+# $$\alpha=\mathrm{softmax}\!\left(\frac{\left[QK_{\text{self}}^{\top},\; QK_{\text{AQ}}^{\top},\; \tanh(g)\,QK_{\text{task}}^{\top}\right]}{\sqrt{d_h}}\right),$$
+#
+# for one layer: the queries `q` (batch, heads, $M$, $d_h$), RoPE already applied, the three key blocks `k_self`
+# (batch, heads, $M$, $d_h$), `k_aq` and `k_task` (batch, heads, $N$, $d_h$), and the gate `g`, a 0-d tensor. Return
+# $\alpha$ of shape (batch, heads, $M$, $M + N_{AQ} + N_{task}$): the three blocks of logits side by side in the order
+# self, AQ, task, and **one** softmax over all of them. Note where $\tanh(g)$ goes: on the task *logits*, so at
+# $g = 0$ every task logit is exactly 0 (an equal share), not $-\infty$. The checker takes $Q$ and the keys from a
+# real `BridgeAttention` layer with random weights and compares your $\alpha$ with the one the layer itself returns,
+# at $g = 0$, $0.8$, $-1.5$ and $3$.
+
+# %%
+# EXERCISE: bridge_scores
+def bridge_scores(q, k_self, k_aq, k_task, g):
+    # YOUR CODE HERE: the three blocks of logits side by side, tanh(g) on the task block, / sqrt(d_h), one softmax
+    raise NotImplementedError
+
+
+# %%
+result = check_bridge_scores(bridge_scores)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
 
 # %% [markdown]
 # ## Step 3 · The gate

@@ -124,8 +124,9 @@ def _bridge_probes() -> list[dict]:
     # (batch, heads, self tokens M, AQ keys, task keys, head dim, g); g = 0 first: the initial layer
     for k, (b, h, m, n_aq, n_task, hd, g) in enumerate([(1, 1, 3, 2, 4, 8, 0.0), (2, 2, 5, 3, 6, 16, 0.8),
                                                         (1, 4, 6, 2, 5, 8, -1.5), (2, 1, 4, 1, 3, 4, 3.0)]):
-        torch.manual_seed(100 + k)
-        attn = BridgeAttention(h * hd, h, cond_width=12).eval()
+        with torch.random.fork_rng(devices=[]):        # seeded weights; the notebook's random stream is left alone
+            torch.manual_seed(100 + k)
+            attn = BridgeAttention(h * hd, h, cond_width=12).eval()
         gen = torch.Generator().manual_seed(k)
         x = torch.randn(b, m, h * hd, generator=gen)
         aq, task = torch.randn(b, n_aq, 12, generator=gen), 2 * torch.randn(b, n_task, 12, generator=gen)
