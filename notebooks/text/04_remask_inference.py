@@ -44,6 +44,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from tsmask_lite.course.exercises import check_remask_count, check_remask_step
 from tsmask_lite.course.toy_task import (
     TOY_INSTRUCTIONS,
     TOY_VARIANTS,
@@ -221,6 +222,56 @@ print("paper  :", paper)
 print("MaskGIT:", maskgit)
 assert paper[-1] == maskgit[-1] == 0
 assert all(p <= m for p, m in zip(paper[1:], maskgit[1:])) and paper[3] < maskgit[3], "after the first pass the paper's rule keeps fewer masked"
+
+
+# %% [markdown]
+# ## Exercise · The count rule, and one ReMask iteration
+#
+# First the count. `remask_count(filled, i, I)` returns the paper's
+#
+# $$m_i=\left\lceil \gamma\!\left(\tfrac{i}{I}\right)|\Omega_i|\right\rceil, \qquad \gamma(u) = \cos\left(\tfrac{\pi u}{2}\right),$$
+#
+# where `filled` is $|\Omega_i|$, the number of tokens filled at iteration $i$ of $I$. One detail: $\gamma(1) = 0$,
+# so nothing stays masked after the last iteration ("this procedure repeats until $i=I$, yielding a fully
+# determined discrete token sequence"); in floating point `math.cos(math.pi / 2)` is $6.1 \cdot 10^{-17}$, not 0,
+# and its ceiling would leave one token masked. The checker runs the schedules of `remask_counts`.
+
+# %%
+# EXERCISE: remask_count
+def remask_count(filled, i, I):
+    # YOUR CODE HERE: m_i = ceil(gamma(i / I) * filled), gamma(u) = cos(pi u / 2), and 0 at i = I
+    raise NotImplementedError
+
+
+# %%
+result = check_remask_count(remask_count)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
+
+
+# %% [markdown]
+# Then one iteration, as `remask_decode` runs it with `greedy=True`. `remask_step(logits, tokens, mask, m, mask_id)`
+# gets the expert's `logits` (batch, T, D, V), the grid `tokens` (batch, T, D) holding `mask_id` where the bool
+# `mask` is True ($\Omega_i$, the positions to fill now), and $m = m_i$. Fill every masked position with its
+# arg-max token; that token's confidence is its probability under `softmax(logits)`. In each sample, mask again
+# the $m$ filled tokens of lowest confidence (write `mask_id` there). Tokens kept at an earlier iteration are
+# neither changed nor ranked: the model's logits at those positions are ignored. Return `(tokens, mask)`, the grid
+# and the bool mask after the iteration. The checker replays every iteration of three greedy decodes of
+# `remask_decode`, from the fully masked grid to the last iteration ($m = 0$). Hint:
+# `torch.where(mask, confidence, torch.inf)` keeps kept tokens out of the ranking, and `argsort` over each
+# sample's flattened grid finds the lowest $m$.
+
+# %%
+# EXERCISE: remask_step
+def remask_step(logits, tokens, mask, m, mask_id=256):
+    # YOUR CODE HERE: fill the masked positions with the arg-max, re-mask the m least confident per sample
+    raise NotImplementedError
+
+
+# %%
+result = check_remask_step(remask_step)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
 
 # %% [markdown]
 # ## Step 6 · Accuracy and time against the number of iterations
