@@ -47,6 +47,7 @@ import numpy as np
 from IPython.display import HTML, display
 from matplotlib import animation
 
+from tsmask_lite.course.exercises import check_stage_done
 from tsmask_lite.course.viz import CYCLE
 from tsmask_lite.envs import SUITES, list_tasks, make
 from tsmask_lite.envs.experts import ScriptedExpert
@@ -136,6 +137,42 @@ display(HTML(movie.to_jshtml()))
 plt.close(fig)
 print(f"{len(frames) - 1} steps ({(len(frames) - 1) * env.control_timestep():.1f} s of robot time), success: {env.task.success(env.physics)}")
 assert env.task.success(env.physics)
+
+# %% [markdown]
+# ## Exercise · When is a stage done?
+#
+# The episode above ended the moment `env.task.success(env.physics)` became true: success is a predicate on the
+# physics state, every stage of the task done at the same time (so a second stage may not undo the first). Write
+# the predicate of one stage, `stage_done(cube, goal, place, suction_on)`. `cube` is the centre of the stage's cube
+# (metres, world frame); `goal` is the centre it should have (`task.place_position`: resting on the bin floor, on the
+# plate, or on top of another cube); `place` is `"bin"`, `"plate"` or the colour of the cube to stack on; `suction_on`
+# says whether the suction cup is on. With $(d_x, d_y, d_z)$ = cube $-$ goal and the sizes of `tsmask_lite.envs.props`:
+#
+# - never while the suction is on: a cube still held is not placed;
+# - bin: $|d_x|$ and $|d_y|$ below `BIN_HALF - BIN_WALL - CUBE_HALF / 2` (inside the walls, with room to spare), and
+#   the cube's centre less than one cube height, `2 * CUBE_HALF`, above its goal;
+# - plate: the horizontal distance $\sqrt{d_x^2 + d_y^2}$ below `PLATE_RADIUS` and $|d_z| < 1$ cm;
+# - on a cube: $|d_x|$ and $|d_y|$ below `CUBE_HALF` and $|d_z| < 1$ cm.
+#
+# Return True or False. The checker places cubes in a real LIBERO-mini scene (inside, on a wall, above, beside,
+# still held) and compares your answer with the task's own `stage_done`.
+
+# %%
+# EXERCISE: stage_done
+from tsmask_lite.envs.props import BIN_HALF, BIN_WALL, CUBE_HALF, PLATE_RADIUS
+
+print(f"CUBE_HALF {CUBE_HALF} m, BIN_HALF {BIN_HALF} m, BIN_WALL {BIN_WALL} m, PLATE_RADIUS {PLATE_RADIUS} m")
+
+
+def stage_done(cube, goal, place, suction_on):
+    # YOUR CODE HERE: the rules above; cube and goal are numpy arrays (x, y, z) in metres
+    raise NotImplementedError
+
+
+# %%
+result = check_stage_done(stage_done)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
 
 # %% [markdown]
 # ## Step 4 · The demonstrations
