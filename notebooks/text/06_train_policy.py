@@ -50,6 +50,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from tsmask_lite.course.exercises import check_masked_cross_entropy
 from tsmask_lite.course.viz import CYCLE, plot_curves, plot_token_grid
 from tsmask_lite.masking import make_mask, sample_mask_ratio
 from tsmask_lite.pipeline.config import TrainConfig, train_config_from_file
@@ -244,6 +245,36 @@ for i in range(len(layers)):
           f"tanh(g) {gates[i]:+.3f}")
 assert all(abs(sum(s[i] for s in shares.values()) - 1) < 1e-4 for i in range(len(layers)))
 assert any(abs(x) > 1e-3 for x in gates), "training moved the gates away from 0"
+
+
+# %% [markdown]
+# ## Exercise · The masked cross-entropy
+#
+# Write the paper's masked-token loss yourself: $\mathcal{L}_{mask}$ on a 2D mask, with one-hot targets (the shipped
+# recipe's neighbour-bin targets, Step 2, change the target, not the mask or the averaging).
+# `masked_cross_entropy(logits, targets, frames, cells)` gets the expert's `logits` (B, T, D, V), the ground-truth
+# tokens `targets` (B, T, D) and the two stages of a 2D mask: `frames` (B, T), True for every whole frame the temporal
+# stage hid, and `cells` (B, T, D), the single cells the spatial stage hid (they may overlap those frames). The masked
+# set $\mathcal{M}$ is their union. Return the cross-entropy averaged over the positions of $\mathcal{M}$ in the whole
+# batch,
+#
+# $$\mathcal{L}_{mask} = -\frac{1}{|\mathcal{M}|}\sum_{i \in \mathcal{M}} \log p_\theta\big(a_i \mid \tilde{\mathbf{a}}_{\setminus \mathcal{M}}, \mathbf{H}\big).$$
+#
+# The paper writes the sum over $\mathcal{M}$; the course divides by $|\mathcal{M}|$ (`losses.masked_token_loss`), so
+# the loss's scale does not depend on the batch size or on how much was masked. The checker compares your value
+# with `masked_token_loss` on the union, for several batches, one with a sample that has nothing masked.
+
+# %%
+# EXERCISE: masked_cross_entropy
+def masked_cross_entropy(logits, targets, frames, cells):
+    # YOUR CODE HERE: the union of frames and cells, then the mean cross-entropy over it
+    raise NotImplementedError
+
+
+# %%
+result = check_masked_cross_entropy(masked_cross_entropy)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
 
 # %% [markdown]
 # ## Summary
