@@ -50,6 +50,7 @@ import torch
 from IPython.display import HTML, display
 from matplotlib import animation
 
+from tsmask_lite.course.exercises import check_mcnemar, check_wilson
 from tsmask_lite.course.viz import CYCLE
 from tsmask_lite.decoding import remask_decode
 from tsmask_lite.envs import SUITES, list_tasks
@@ -161,7 +162,7 @@ plt.show()
 by_data = {n: json.loads((RESULTS / name).read_text()) for n, name in
            [(40, "heads/tsmask_sampled.json"), (80, "other_recipes/demos80/table1.json"),
             (160, "other_recipes/demos160/table1.json"), (320, "other_recipes/demos320/table1.json")]}
-weights = TSMaskPolicy.load(SHIPPED)[1]["training"]["config"]["task_weights"]
+weights = TSMaskPolicy.load(SHIPPED)[1]["training"]["config"]["data"]["task_weights"]   # the nested TrainConfig
 print("shipped policy's task weights:", weights.replace(",", ", "))
 fig, ax = plt.subplots(figsize=(6, 3))
 def rate(run, name):
@@ -722,6 +723,57 @@ for _, task, seed in failures:
     plt.show()
     print(f"{task} seed {seed}: {text}")
     assert text
+
+
+# %% [markdown]
+# ## Exercise · The two statistics behind the tables
+#
+# Every success rate in this notebook carries a 95% Wilson score interval, and every comparison of two runs on the
+# same layouts an exact McNemar test. Write both.
+#
+# First `wilson(successes, n)`: with $\hat p$ = `successes / n` and $z = 1.96$, the interval is
+#
+# $$\frac{\hat p + \frac{z^2}{2n}}{1 + \frac{z^2}{n}} \;\pm\; \frac{z}{1 + \frac{z^2}{n}}\sqrt{\frac{\hat p(1-\hat p)}{n} + \frac{z^2}{4n^2}},$$
+#
+# clipped to $[0, 1]$; return `(low, high)`. Unlike the normal interval $\hat p \pm z\sqrt{\hat p(1-\hat p)/n}$, it
+# does not shrink to a point at 0% or 100% (50 of 50 episodes does not prove a rate of 1). The checker compares with
+# `pipeline.evaluate.wilson_interval` from 1 to 600 episodes.
+
+# %%
+# EXERCISE: wilson
+def wilson(successes, n):
+    # YOUR CODE HERE: the 95% Wilson score interval (low, high), clipped to [0, 1]
+    raise NotImplementedError
+
+
+# %%
+result = check_wilson(wilson)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
+
+
+# %% [markdown]
+# Then `mcnemar(a, b)`: `a` and `b` are two runs' outcomes (True = success) on the same layouts, in the same order.
+# Count the layouts only `a` solved, $n_a$, and only `b` solved, $n_b$; layouts both or neither solved say nothing
+# about which run is better. If the two were equally good, each of the $n = n_a + n_b$ discordant layouts would go
+# either way with probability 1/2, so the exact two-sided p-value is
+#
+# $$p = \min\left(1,\; 2 \sum_{j=0}^{\min(n_a, n_b)} \binom{n}{j}\, 2^{-n}\right).$$
+#
+# Return `(a_only, b_only, p_value)`. `math.comb` gives the binomial coefficients. The checker compares with
+# `paired_comparison` (Step 2) on the same outcomes.
+
+# %%
+# EXERCISE: mcnemar
+def mcnemar(a, b):
+    # YOUR CODE HERE: (layouts only a solved, layouts only b solved, exact two-sided p-value)
+    raise NotImplementedError
+
+
+# %%
+result = check_mcnemar(mcnemar)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
 
 # %% [markdown]
 # ## Summary
