@@ -98,7 +98,10 @@ def test_bridge_scores_checker():
     assert "not one per stream" in check_bridge_scores(per_stream).message
     # g = 0 comes first: tanh on the logits gives task logits 0; gating with g itself is caught at g = 0.8
     assert "g = 0.8" in check_bridge_scores(wrong["g instead of tanh(g)"]).message
-    assert "g = 0," in check_bridge_scores(wrong["tanh(g) on every logit"]).message
+    every_logit = check_bridge_scores(wrong["tanh(g) on every logit"]).message
+    assert "g = 0.0" in every_logit and "only the task logits" in every_logit
+    forgot_gate = check_bridge_scores(lambda q, ks, ka, kt, g: logits(q, ks, ka, kt, g, gate=lambda g: 1).softmax(-1))
+    assert "g = 0.0" in forgot_gate.message and "every task logit is exactly 0" in forgot_gate.message
     assert "shape" in check_bridge_scores(lambda q, *a: q).message
 
 

@@ -171,7 +171,8 @@ def check_bridge_scores(bridge_scores: Callable[..., torch.Tensor]) -> CheckResu
             hint = "the self block alone sums to 1: one joint softmax over [self, AQ, task], not one per stream"
         elif not torch.allclose(got.sum(-1), torch.ones_like(got.sum(-1)), atol=1e-4):
             hint = "each query's row must sum to 1: one softmax over all the keys, along the last axis"
-        elif p["g"] == 0:
+        elif p["g"] == 0 and not torch.allclose(got[..., n_self + n_aq:], got[..., n_self + n_aq:n_self + n_aq + 1]
+                                                .expand_as(got[..., n_self + n_aq:]), atol=1e-6):
             hint = "at g = 0, tanh(g) = 0: every task logit is exactly 0, so the task keys share equally"
         else:
             hint = "scale only the task logits by tanh(g), then divide every logit by sqrt(d_h)"
