@@ -61,7 +61,11 @@ print(f"T={T}, D={D}, {N} masks per statistic, fast mode: {FAST}")
 # %% [markdown]
 # ## Step 1 · The cosine schedule
 #
-# $t$ is drawn uniformly; the ratio $r = \cos(\pi t / 2)$ falls slowly at first, so high ratios are common:
+# $t$ is drawn uniformly and sets the masking ratio
+#
+# $$r = \cos\left(\frac{\pi}{2} t\right), \qquad t \sim \mathrm{Uniform}(0, 1).$$
+#
+# The ratio falls slowly at first, so high ratios are common:
 # the model often sees nearly empty grids, as it will at the first ReMask iteration (notebook 04). The mean
 # ratio is $\int_0^1 \cos(\pi t / 2)\, dt = 2/\pi \approx 0.637$.
 
