@@ -444,7 +444,7 @@ def test_readme_is_at_most_200_lines():
 
 
 def test_nothing_in_the_repository_refers_to_files_outside_it():
-    outside = ["DESIGN" + ".md", "PLATFORM_NOTES" + ".md", "../" + "shared"]     # split so this file passes itself
+    outside = ["DESIGN" + ".md", "PLATFORM" + "_NOTES.md", "../" + "shared"]     # split so this file passes itself
     paths = [*(ROOT / d for d in DOCUMENTS), ROOT / "Makefile", *ROOT.glob("docs/**/*.md"), *ROOT.glob("notebooks/*.ipynb"),
              *ROOT.glob("tsmask_lite/**/*.py"), *ROOT.glob("tests/**/*.py")]
     found = [f"{p.relative_to(ROOT)}: {name}" for p in paths if p.is_file()
