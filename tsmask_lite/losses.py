@@ -4,7 +4,8 @@ The masked-token cross-entropy over the masked set :math:`\mathcal{M}`,
 
 .. math::  \mathcal{L}_{mask} = -\frac{1}{|\mathcal{M}|} \sum_{i \in \mathcal{M}} \log p_\theta(a_i \mid \tilde{\mathbf{a}}, \mathbf{H}),
 
-and the step-unroll loss: "after the first forward pass, high-confidence predictions are filled back
+a mean where the paper writes the sum (no :math:`1/|\mathcal{M}|`), so the loss does not grow with the
+number of masked tokens; and the step-unroll loss: "after the first forward pass, high-confidence predictions are filled back
 into the sequence, and a second prediction is performed on the remaining masked positions";
 :math:`\mathcal{L}_{unroll}` is the same cross-entropy on the positions still masked. They combine as
 :math:`\mathcal{L} = (\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll}) / (1 + \lambda)`, lambda = 0.5.

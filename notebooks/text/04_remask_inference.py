@@ -26,9 +26,10 @@
 # 4. accuracy and time against the number of iterations $I$, and what happens when the answer has two modes;
 # 5. what 1D against 2D training masks, and the step-unroll loss, change on this toy.
 #
-# **In the paper** (Sec. "Training and Inference"): $\mathcal{L}_{\text{mask}} = -\frac{1}{|\mathcal{M}|}\sum_{i\in\mathcal{M}}
-# \log p_\theta(a_i \mid \tilde{\mathbf{a}}, \mathbf{H})$; "after the first forward pass, high-confidence predictions
-# are filled back into the sequence, and a second prediction is performed on the remaining masked positions",
+# **In the paper** (Sec. "Training and Inference"): $\mathcal{L}_{\text{mask}} = \sum_{i\in\mathcal{M}}
+# -\log p_\theta(a_i \mid \tilde{\mathbf{a}}_{\setminus\mathcal{M}}, \mathbf{H})$, a sum over the masked set (the course's
+# `tsmask_lite/losses.py` divides it by $|\mathcal{M}|$, a mean, so the loss does not grow with the number masked);
+# "after the first forward pass, high-confidence predictions are filled back into the sequence, and a second prediction is performed on the remaining masked positions",
 # $\mathcal{L} = \frac{\mathcal{L}_{\text{mask}} + \lambda\mathcal{L}_{\text{unroll}}}{1+\lambda}$. At inference, "we compute a
 # confidence score for each predicted token and, before the next iteration, re-mask the lowest-confidence
 # $m_i=\lceil \gamma(\tfrac{i}{I})\cdot|\Omega_i|\rceil$ tokens, where $|\Omega_i|$ denotes the number of tokens filled at
@@ -411,7 +412,7 @@ assert overlap(variants["2d"]["mae_ci"], variants["2d_no_unroll"]["mae_ci"]), "c
 #   the *shape* does not show;
 # - **with and without the step-unroll loss**: no difference beyond noise at this budget.
 #
-# None of this contradicts the paper, whose 2D gains on LIBERO are 1 to 6.6 points on long, structured robot
+# None of this contradicts the paper, whose 2D gains on LIBERO (its Table III) are 0.8 to 6.6 points on long, structured robot
 # tasks after far more training; it shows why notebook 07 compares against the matched 1D mask, over several
 # training seeds and enough episodes to see a few points' difference.
 
@@ -421,8 +422,10 @@ assert overlap(variants["2d"]["mae_ci"], variants["2d_no_unroll"]["mae_ci"]), "c
 # - Training: cross-entropy on the masked tokens only, plus the step-unroll pass on a grid partly filled by
 #   the model's own predictions; $\mathcal{L} = (\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll})/(1+\lambda)$.
 # - ReMask: every masked token is predicted, the least confident $\lceil \gamma(i/I)|\Omega_i|\rceil$ are masked
-#   again, kept tokens never change; the grid is complete after $I$ passes, each costing one expert pass (the
-#   VLM runs once).
+#   again, kept tokens never change; the grid is complete after $I$ iterations, each at most one expert pass (the
+#   VLM runs once). On the toy's 24 tokens at $I = 8$ that is 7 passes: the first iteration re-masks all 24
+#   ($\lceil \gamma(1/8) \cdot 24 \rceil = \lceil 23.5 \rceil$), so the second sees the same grid and reuses its logits
+#   (`remask_passes`).
 # - The paper's count rule compounds and fixes tokens sooner than MaskGIT's.
 # - One pass samples every token independently; more iterations give more coherent chunks here, mostly where
 #   the instruction fixes the answer. Committing to one of two modes is the hard part for a small model.
