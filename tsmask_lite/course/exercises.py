@@ -17,6 +17,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -57,12 +58,9 @@ def check_encode_scalar(encode_scalar: Callable[[float], int]) -> CheckResult:
     ])
     expected = tok.encode(probes)
     for x, want in zip(probes.tolist(), expected.tolist()):
-        try:
-            got = encode_scalar(x)
-        except NotImplementedError:
-            return CheckResult(NOT_ATTEMPTED, f"{encode_scalar.__name__} still raises NotImplementedError: fill it in.")
-        except Exception as exc:  # the student's code failed: show how
-            return CheckResult(WRONG, f"encode_scalar({x!r}) raised {type(exc).__name__}: {exc}")
+        got, failed = _attempt(encode_scalar, (x,), f"encode_scalar({x!r})")
+        if failed:
+            return failed
         if isinstance(got, (bool, np.bool_)) or not isinstance(got, (int, np.integer)):
             return CheckResult(WRONG, f"encode_scalar({x!r}) returned {got!r}; return a Python int bin index")
         if got != want:
@@ -78,12 +76,9 @@ def check_temporal_stage(temporal_stage: Callable[..., torch.Tensor]) -> CheckRe
     batch, T = 64, 8
     ratio = torch.linspace(0.0, 1.0, batch, dtype=torch.float64)
     want, _ = temporal_spatial_counts(ratio, T, 1)
-    try:
-        frames = temporal_stage(batch, T, ratio, torch.Generator().manual_seed(0))
-    except NotImplementedError:
-        return CheckResult(NOT_ATTEMPTED, f"{temporal_stage.__name__} still raises NotImplementedError: fill it in.")
-    except Exception as exc:
-        return CheckResult(WRONG, f"temporal_stage raised {type(exc).__name__}: {exc}")
+    frames, failed = _attempt(temporal_stage, (batch, T, ratio, torch.Generator().manual_seed(0)), "temporal_stage")
+    if failed:
+        return failed
     if not isinstance(frames, torch.Tensor) or frames.dtype != torch.bool:
         return CheckResult(WRONG, f"return a bool tensor, got {type(frames).__name__} "
                                   f"{getattr(frames, 'dtype', '')}")
@@ -113,6 +108,17 @@ def _not_attempted(fn: Callable) -> CheckResult:
 
 def _raised(call: str, exc: Exception) -> CheckResult:
     return CheckResult(WRONG, f"{call} raised {type(exc).__name__}: {exc}")
+
+
+def _attempt(fn: Callable, args: tuple, call: str) -> tuple[Any, CheckResult | None]:
+    """``(fn(*args), None)``, or ``(None, the result to return)`` when the student's ``fn`` raises:
+    "not attempted yet" for the untouched stub's NotImplementedError, else the error it raised."""
+    try:
+        return fn(*args), None
+    except NotImplementedError:
+        return None, _not_attempted(fn)
+    except Exception as exc:  # the student's code failed: show how
+        return None, _raised(call, exc)
 
 
 def _bridge_probes() -> list[dict]:
@@ -148,12 +154,9 @@ def check_bridge_scores(bridge_scores: Callable[..., torch.Tensor]) -> CheckResu
     ``BridgeAttention`` itself returns, on four probes (g = 0, 0.8, -1.5, 3; one to four heads)."""
     for p in _bridge_probes():
         args = [p[k].clone() for k in ("q", "k_self", "k_aq", "k_task", "g")]
-        try:
-            got = bridge_scores(*args)
-        except NotImplementedError:
-            return _not_attempted(bridge_scores)
-        except Exception as exc:
-            return _raised(f"bridge_scores on {p['label']}", exc)
+        got, failed = _attempt(bridge_scores, args, f"bridge_scores on {p['label']}")
+        if failed:
+            return failed
         want = p["alpha"]
         if not isinstance(got, torch.Tensor) or got.shape != want.shape:
             return CheckResult(WRONG, f"{p['label']}: expected a tensor of shape {tuple(want.shape)} "
@@ -205,12 +208,9 @@ def check_remask_count(remask_count: Callable[[int, int, int], int]) -> CheckRes
     probes = _remask_count_probes()
     for filled, i, num_iters, want in probes:
         call = f"remask_count({filled}, {i}, {num_iters})"
-        try:
-            got = remask_count(filled, i, num_iters)
-        except NotImplementedError:
-            return _not_attempted(remask_count)
-        except Exception as exc:
-            return _raised(call, exc)
+        got, failed = _attempt(remask_count, (filled, i, num_iters), call)
+        if failed:
+            return failed
         if isinstance(got, (bool, np.bool_)) or not isinstance(got, (int, np.integer)):
             return CheckResult(WRONG, f"{call} returned {got!r}; return a Python int (a number of tokens)")
         if got != want:
@@ -260,12 +260,9 @@ def check_remask_step(remask_step: Callable[..., tuple[torch.Tensor, torch.Tenso
     probes = _remask_step_probes()
     for p in probes:
         args = [p["logits"].clone(), p["tokens"].clone(), p["mask"].clone(), p["m"], p["mask_id"]]
-        try:
-            out = remask_step(*args)
-        except NotImplementedError:
-            return _not_attempted(remask_step)
-        except Exception as exc:
-            return _raised(f"remask_step ({p['label']})", exc)
+        out, failed = _attempt(remask_step, args, f"remask_step ({p['label']})")
+        if failed:
+            return failed
         want_tokens, want_mask = p["want_tokens"], p["want_mask"]
         if not (isinstance(out, tuple) and len(out) == 2 and all(isinstance(t, torch.Tensor) for t in out)):
             return CheckResult(WRONG, f"{p['label']}: return a tuple (tokens, mask) of two tensors, got {type(out).__name__}")
@@ -346,12 +343,10 @@ def check_stage_done(stage_done: Callable[..., bool]) -> CheckResult:
     pick-and-place stage, against ``PickPlaceTask.stage_done`` on cubes placed in a real scene."""
     probes = _stage_probes()
     for p in probes:
-        try:
-            got = stage_done(p["cube"].copy(), p["goal"].copy(), p["place"], p["suction_on"])
-        except NotImplementedError:
-            return _not_attempted(stage_done)
-        except Exception as exc:
-            return _raised(f"stage_done ({p['label']})", exc)
+        args = (p["cube"].copy(), p["goal"].copy(), p["place"], p["suction_on"])
+        got, failed = _attempt(stage_done, args, f"stage_done ({p['label']})")
+        if failed:
+            return failed
         if not isinstance(got, (bool, np.bool_)):
             return CheckResult(WRONG, f"{p['label']}: returned {got!r}; return True or False")
         if bool(got) != p["want"]:
@@ -401,12 +396,9 @@ def check_masked_cross_entropy(masked_cross_entropy: Callable[..., torch.Tensor]
     probes = _loss_probes()
     for p in probes:
         args = [p[k].clone() for k in ("logits", "targets", "frames", "cells")]
-        try:
-            got = masked_cross_entropy(*args)
-        except NotImplementedError:
-            return _not_attempted(masked_cross_entropy)
-        except Exception as exc:
-            return _raised(f"masked_cross_entropy ({p['label']})", exc)
+        got, failed = _attempt(masked_cross_entropy, args, f"masked_cross_entropy ({p['label']})")
+        if failed:
+            return failed
         if isinstance(got, torch.Tensor) and got.numel() == 1:
             got = got.item()
         if isinstance(got, bool) or not isinstance(got, (float, int, np.floating)):
@@ -443,12 +435,9 @@ def check_wilson(wilson: Callable[[int, int], tuple[float, float]]) -> CheckResu
 
     for successes, n in WILSON_PROBES:
         call = f"wilson({successes}, {n})"
-        try:
-            got = wilson(successes, n)
-        except NotImplementedError:
-            return _not_attempted(wilson)
-        except Exception as exc:
-            return _raised(call, exc)
+        got, failed = _attempt(wilson, (successes, n), call)
+        if failed:
+            return failed
         want = wilson_interval(successes, n)
         try:
             low, high = (float(v) for v in got)
@@ -491,12 +480,9 @@ def check_mcnemar(mcnemar: Callable[[list, list], tuple[int, int, float]]) -> Ch
         summaries = [{"seed": 0, "episodes_per_task": len(a),
                       "failed_seeds": {"task": [i for i, ok in enumerate(run) if not ok]}} for run in (a, b)]
         want = paired_comparison(*summaries)
-        try:
-            got = mcnemar(list(a), list(b))
-        except NotImplementedError:
-            return _not_attempted(mcnemar)
-        except Exception as exc:
-            return _raised(f"mcnemar ({label})", exc)
+        got, failed = _attempt(mcnemar, (list(a), list(b)), f"mcnemar ({label})")
+        if failed:
+            return failed
         try:
             a_only, b_only, p_value = got
             p_value = float(p_value)
