@@ -76,7 +76,10 @@ print(vlm_config)
 # **A deviation from the paper, on purpose.** The image encoders are FiLM-conditioned on the instruction, and
 # the pooled instruction is added to every token. The paper's 0.5B language model mixes language into vision
 # by attention; a tiny model trained from scratch tends to ignore a one-word difference in the instruction
-# without this (a probe on this machine: 55% -> 98% success with it). `VLMConfig(film=False)` turns it off.
+# without this. The evidence is a prototype's, not this policy's: an L1-regression policy on 3 tasks (50
+# demonstrations each, 60 held-out episodes) succeeded in 55% of episodes without FiLM and 98% with it, after 5
+# minutes of training; it was not re-measured on the course's policy (docs/design.md, section 4.2).
+# `VLMConfig(film=False)` turns it off.
 
 # %%
 g = torch.Generator().manual_seed(0)
@@ -241,8 +244,10 @@ assert attn.gate.grad is not None and attn.gate.grad.abs() > 0
 # Rotary position embedding rotates each pair of feature dimensions $(x_{2i}, x_{2i+1})$ by the angle
 # $p \cdot \theta_i$, $\theta_i = 10000^{-2i/d_h}$, at position $p$. A rotation by $m\theta$ on the query and
 # $n\theta$ on the key leaves their dot product depending on $m - n$ only, so attention sees *relative*
-# positions. The paper applies it "independently to each key branch": the self, AQ and task positions each
-# restart at 0.
+# positions. The paper says only that RoPE "is applied independently to each key branch"; this course reads that as
+# positions that restart at 0 in each branch (the paper does not say how positions are numbered). The self
+# branch numbers the action grid row by row, so token $(t, d)$ is at position $t \cdot D + d$; the AQ and task
+# keys count from 0 in their own order, and the queries use the self positions.
 
 # %%
 rope = RotaryEmbedding(32)
