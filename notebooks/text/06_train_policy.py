@@ -33,7 +33,10 @@
 #
 # where $\mathcal{L}_{mask}$ is the cross-entropy on the positions hidden by the 2D mask and $\mathcal{L}_{unroll}$
 # the cross-entropy of a second pass on the positions still masked after the first pass's most confident
-# predictions are filled in. The code: `tsmask_lite/pipeline/policy.py`, `tsmask_lite/pipeline/train.py`.
+# predictions are filled in. The course's recipe minimises more than this $\mathcal{L}$: it adds `aux_weight` (1.0)
+# times an auxiliary L1 regression of the chunk (`aux_loss`, a course-scale addition, unused at inference), so the
+# `loss` it logs is $\mathcal{L} + \mathcal{L}_{aux}$, not the paper's $\mathcal{L}$; `mask_loss` and `unroll_loss` are logged
+# on their own. The code: `tsmask_lite/pipeline/policy.py`, `tsmask_lite/pipeline/train.py`.
 
 # %%
 import shutil
@@ -114,10 +117,13 @@ assert (batch["tokens"] >= 0).all() and (batch["tokens"] < 256).all()
 # python -m tsmask_lite.train --config configs/policy.json --lam 0 --out runs/no_unroll   # one change
 # ```
 #
-# Two choices go beyond the paper, and are switches: `bin_sigma` (1.5) replaces the one-hot target of the
-# cross-entropy by a Gaussian over neighbouring bins (uniform bins are ordered, so bin 130 is a better guess than
-# bin 5 when the answer is 128; `--bin-sigma 0` is the paper's plain cross-entropy), and FiLM in the image encoder
-# (notebook 03). A killed run started again with the same command resumes from `state.safetensors` and draws
+# Several choices go beyond the paper, each a switch that is on in the shipped recipe (docs/design.md, section
+# 4.2, lists them with why and what was measured): FiLM in the image encoder and the pooled instruction (notebook
+# 03), GroupNorm in the image encoder, the Action Queries' read-out and summary, the auxiliary L1 regression
+# (`aux_weight`), neighbour-bin targets, the random-shift augmentation and task weights. The one that changes the
+# cross-entropy itself: `bin_sigma` (1.5) replaces the one-hot target by a Gaussian over neighbouring bins (uniform
+# bins are ordered, so bin 130 is a better guess than bin 5 when the answer is 128; `--bin-sigma 0` is the paper's
+# plain cross-entropy). A killed run started again with the same command resumes from `state.safetensors` and draws
 # exactly the batches, masks and augmentations an uninterrupted run would have drawn.
 
 # %%
@@ -131,7 +137,9 @@ assert TrainConfig.from_dict(recipe.flat()) == recipe          # one flag per fi
 # ## Step 3 · A short training run
 #
 # A small model (width 32, one layer) on the data above, long enough to see the loss fall. The log is one JSON
-# object per logged step (`log.jsonl`); the held-out metrics come from greedy ReMask decoding.
+# object per logged step (`log.jsonl`); the held-out metrics come from greedy ReMask decoding. In the plot, "total"
+# is the logged `loss`: the combined cross-entropy $\mathcal{L}$ (with neighbour-bin targets) plus the auxiliary L1
+# term, so it is not a pure cross-entropy although the axis says so; "mask" and "unroll" are the two cross-entropies.
 
 # %%
 run = Path("../data/cache/nb06_run")
@@ -166,7 +174,10 @@ assert log[-1]["loss"] < log[0]["loss"] - 0.3, "the loss fell"
 # `python -m tsmask_lite.collect --config configs/policy.json`, from the repository root). On the machine the course
 # is measured on (2 cores, torch 2.13.0, 2 threads) the retrain gives the shipped weights bit for bit, and the cell
 # below checks it when you retrain; another CPU, torch version or thread count gives a different run of the same
-# recipe, and runs of this recipe differ in success by several points (notebook 07).
+# recipe, and runs of this recipe differ in success by several points (notebook 07). Below, its "training loss" is
+# the logged `loss` ($\mathcal{L}$ plus the auxiliary L1 term), so its "nats" axis is not pure cross-entropy; the
+# held-out accuracy comes from greedily decoded chunks on the held-out windows, and the same log's `val_mae` (their
+# mean absolute action error) is the "held-out action error" of the summary.
 
 # %%
 shipped, meta = TSMaskPolicy.load(SHIPPED)
@@ -280,11 +291,12 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # ## Summary
 #
 # - A training window is two 64 x 64 images, an instruction, proprioception and an 8 x 4 token grid; the loss is
-#   the paper's $(\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll}) / (1 + \lambda)$ on 2D temporal-spatial masks.
+#   the paper's $(\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll}) / (1 + \lambda)$ on 2D temporal-spatial masks (with
+#   neighbour-bin targets), plus the course's auxiliary L1 term, which the logged `loss` includes.
 # - `python -m tsmask_lite.train` is one config, resumable without loss, writing `safetensors` checkpoints that
 #   carry everything needed to run the policy.
 # - The shipped policy's curves and the learned bridge (attention per stream and layer, $\tanh(g)$) show what
-#   training changed: the training loss kept falling, and held-out action error went from 0.24 at step 1,000 to
+#   training changed: the training loss kept falling, and held-out action error went from 0.23 at step 1,000 to
 #   0.18 at step 6,000 (an early, blind policy stalled at 0.25). Notebook 07 measures what that means in the
 #   environment.
 #
