@@ -151,17 +151,17 @@ def _arrow(ax: Axes, start: tuple[float, float], end: tuple[float, float], colou
 def draw_architecture(ax: Axes | None = None, num_layers: int = 3) -> Axes:
     """The paper's Fig. "Overview": VLM layers feeding layer-aligned Bridge Attention expert blocks.
 
-    Inputs (front and wrist images, instruction, Action Query) enter an L-layer VLM; hidden states
+    Inputs (front and wrist images, instruction, robot state, Action Query) enter an L-layer VLM; hidden states
     H^(l) of every layer condition expert block l; the expert turns a masked T x D token grid into
     predicted tokens, detokenised into a continuous action chunk.
     """
     ax = ax if ax is not None else plt.subplots(figsize=(10, 4.6))[1]
     c = OKABE_ITO
-    inputs = ["front image", "wrist image", "instruction", "Action Query"]
+    inputs = ["front image", "wrist image", "instruction", "robot state", "Action Query"]
     for i, name in enumerate(inputs):
-        _box(ax, (0.0, 3.3 - i * 0.95), 1.5, 0.7, name, c["sky"])
-        _arrow(ax, (1.5, 3.65 - i * 0.95), (2.2, 3.65 - i * 0.95))
-    _box(ax, (2.2, 0.45), 1.4, 3.55, "encoders +\nprojector\n+ word\ntokenizer", c["grey"])
+        _box(ax, (0.0, 3.45 - i * 0.8), 1.5, 0.6, name, c["sky"])
+        _arrow(ax, (1.5, 3.75 - i * 0.8), (2.2, 3.75 - i * 0.8))
+    _box(ax, (2.2, 0.25), 1.4, 3.8, "encoders +\nprojector\n+ word\ntokenizer", c["grey"])
     ys = [0.5 + k * (3.4 / num_layers) for k in range(num_layers)]
     h = 3.4 / num_layers - 0.25
     for k, y in enumerate(ys):
