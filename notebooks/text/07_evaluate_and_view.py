@@ -244,8 +244,9 @@ for name in ("execute_2", "execute_8", "iters_16"):
 # `--seed 0` and `--seed 1`, and the shipped recipe (shift 2, `--seed 0`). For the two shift-4 seeds, validation
 # ranks seed 0 higher and Table I ranks seed 1 higher; the shift-2 run is best on validation (151 of the 170
 # distinct validation episodes, against 149 and 142), which is why it is shipped, and also on Table I. Read every
-# comparison in this notebook with this spread in mind: two runs of one recipe differ by one or two points on
-# Table I, and one task (`green_on_plate_then_red_on_green`) by 14.
+# comparison in this notebook with this spread in mind: these two seeds differ by 1.5 points on Table I (89.0 and
+# 90.5%) and on one task (`green_on_plate_then_red_on_green`) by 14; the four runs of the shipped command below
+# differ by up to 4.3 points (90.0 to 94.3%) and on long by up to 11.
 #
 # *At the shipped settings (execute 2, temperature 2.0):* four runs of the shipped command.
 # - The shipped run (`--seed 0`): 158 of 170 on validation; Table I 93.5%, long 87%.
@@ -316,7 +317,11 @@ print(f"the {len(replicate)} runs of the shipped recipe on Table I: average {rec
 # the 40-demonstration policy, `heads/tsmask_sampled.json`, not the shipped one) with the same budget (6,000 steps
 # of batch 64) and evaluated on the same layouts: 10 per task, seed 0 (the TS-Mask row counts the first 10 of its
 # 50 episodes per task, which are those layouts; `first_episodes`). Speed is `python -m tsmask_lite.bench` (one
-# thread, medians, the four ways timed in turn in each round).
+# thread, medians, the four ways timed in turn in each round). The speed numbers in this notebook come from
+# `bench/demos80_policy.json`, which was measured on an earlier checkpoint of the same sizes, not on the shipped
+# weights: its `checkpoint` field names the shipped path, which held those earlier weights when it ran, and it ran on a faster host: 16.1 ms per chunk for ReMask,
+# against 31-39 ms in the shipped checkpoint's own runs on another host (`bench/shipped_policy_run_*.json`, where
+# ReMask is 1.7-1.9x faster than autoregressive; RESULTS.md, "Speed"). Compare its ratios, not its milliseconds.
 
 # %%
 from tsmask_lite.decoding import remask_passes
@@ -365,7 +370,9 @@ assert len({r["episodes"] for r in heads.values()}) == 1 and all(len(r["tasks"])
 #   fails the same way, because each token's arg-max is taken on its own. Sampling a coherent chunk (TS-Mask) or
 #   conditioning each token on the ones before (autoregressive, greedy) gets the cube released.
 # - *Offline error is not success.* The regression head has the lowest held-out action error (0.169, against
-#   0.190 for TS-Mask and 0.304 for autoregressive; `data/results/heads/offline_mae.json`) and no successes.
+#   0.190 for TS-Mask and 0.304 for autoregressive; `data/results/heads/offline_mae.json`) and no successes. That
+#   file names the TS-Mask checkpoint by the shipped path, but its 0.190 is the 40-demonstration policy's (the last
+#   `val_mae` of `other_recipes/demos40/train_log.jsonl`), not the shipped policy's.
 # - *Speed.* ReMask makes 7 passes of the expert over all 32 tokens, autoregressive decoding 32 passes over one
 #   token each: here ReMask is about 1.5x faster, not the paper's order of magnitude. From `bench/demos80_policy.json`: a ReMask
 #   pass over 32 tokens, with its sampling and re-masking, costs about 2 ms ((29.3 - 7.7) ms for the 11 passes
@@ -430,7 +437,8 @@ for I, (validation, weak) in sweep.items():
 # (`execute` x 50 ms). Executing 6 fails 41 of the 170 distinct validation episodes (4 fails 17); 2 is the best of the five (158 of the
 # 170 distinct validation episodes, against 153 for 4 and 155 for 1 and for 3), so the header executes 2, at twice the decoding
 # cost: the chosen setting is the most accurate, not the cheapest, and the course's real-time factor target (0.05) is further away
-# with it.
+# with it. (The latency is the earlier checkpoint's, on the faster host, Step 3; the shipped checkpoint's own runs
+# read about 0.31-0.39 at execute 2.)
 # For the two shift-4 runs (seeds 0 and 1), executing 2 instead of 4 gave 150 against 149 and 151 against 142 of the 170
 # (`data/results/other_recipes/weighted_shift4*/execute_2_*.json`): a gain in the same direction for all three runs, small for one.
 #
