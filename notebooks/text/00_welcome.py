@@ -161,19 +161,28 @@ assert sum("expert block" in t.get_text() for t in ax.texts) == 3, "one expert b
 # %% [markdown]
 # ## Step 5 · The course map
 #
-# Each notebook teaches one part and has one module of the `tsmask_lite` library behind it: the notebooks
+# Each notebook teaches one part and has a few modules of the `tsmask_lite` library behind it: the notebooks
 # import the library and explain it; they never copy its code. Every step ends with a figure or a table and an
 # `assert` that checks the claim just made.
 #
+# The library's layout (README, "Layout"): the method sits at the top level of `tsmask_lite/` (tokenizer,
+# masking, instruction, vlm, bridge, action_expert, decoding, losses, model, heads and baselines, hf_backbone);
+# `envs/` is LIBERO-mini in dm-control; `pipeline/` collects, trains, evaluates and views (config, data, collect,
+# policy, train, evaluate, viewer); `course/` holds the notebooks' helpers (viz, exercises and their solutions,
+# synthetic, toy_task, vq_baseline, the JupyterLab launcher); `experiments/` the ablations, bench, probes and
+# other measurements; `utils/` atomic writes, checkpoints, recipe files and runtime set-up. Paths below are
+# relative to `tsmask_lite/`.
+#
 # | notebook | library | paper section |
 # |---|---|---|
-# | 01 action tokenizer | `tokenizer.py` | Uniform Quantized Action Tokenization |
+# | 00 welcome | `utils/runtime.py`, `course/viz.py` | Method, Overview |
+# | 01 action tokenizer | `tokenizer.py`, `course/synthetic.py`, `course/vq_baseline.py` | Uniform Quantized Action Tokenization |
 # | 02 masking, 1D vs 2D | `masking.py` | Temporal-spatial 2D Token Masking |
-# | 03 Bridge Attention | `bridge.py`, `vlm.py` | Multimodal VLM encoding, Bridge Attention Block |
-# | 04 ReMask inference | `decoding.py`, `losses.py` | Training and Inference |
-# | 05 dm-control tasks | `envs/`, `viewer.py` | Experiment Setup (LIBERO, in miniature) |
-# | 06 train a policy | `policy.py`, `train.py` | Training |
-# | 07 evaluate and view | `evaluate.py`, `bench.py` | Results, Ablation Study |
+# | 03 Bridge Attention | `vlm.py`, `instruction.py`, `bridge.py`, `action_expert.py`, `model.py` | Multimodal VLM encoding, Bridge Attention Block, Discrete Diffusion Action Expert |
+# | 04 ReMask inference | `losses.py`, `decoding.py`, `course/toy_task.py` | Training and Inference |
+# | 05 dm-control tasks | `envs/`, `pipeline/collect.py`, `pipeline/data.py`, `pipeline/viewer.py` | Experiment Setup (LIBERO, in miniature) |
+# | 06 train a policy | `pipeline/config.py`, `pipeline/policy.py`, `pipeline/train.py` | Training and Inference |
+# | 07 evaluate and view | `pipeline/evaluate.py`, `experiments/ablations.py`, `experiments/bench.py`, `pipeline/viewer.py` | Experiments: Results and Analysis, Ablation Study |
 
 # %%
 fig, ax = plt.subplots(figsize=(12, 2.4))
