@@ -1,14 +1,25 @@
-"""Where does the observation get lost? A linear probe on the lite VLM, trained end to end.
+"""Can a lite VLM of this design carry the observation? An L1 probe of the next action, trained end to end.
 
-The shipped policy ignores where the instructed cube lies (notebook 07). This probe takes the
-policy's backbone and fits an L1 regression of the next action (normalised) from one set of its
-last-layer states, on one task, so each part of the path can be checked on its own:
+It loads no checkpoint. It builds a freshly initialised policy from ``TrainConfig``'s defaults
+(``make_policy``) and uses only its lite VLM: one linear layer on a set of the VLM's last-layer states
+predicts the first action of each window (normalised), and the VLM and that layer are trained together
+with an L1 loss (AdamW at the config's learning rate, no schedule; the config's random image shift) on the
+demonstrations of ``--tasks`` (default: one task, ``object/red_cube_in_bin``). So each stream can be
+checked on its own, before an action expert depends on it:
 
-* ``--readout aq``: the AQ stream only (what the paper's AQ branch carries to the expert);
-* ``--readout all``: every token, flattened (a position-specific read-out of the vision tokens).
+* ``--readout aq``: the AQ stream only (the Action Queries and the proprioception token, what Bridge
+  Attention's AQ branch reads);
+* ``--readout all``: every last-layer token, flattened (a position-specific read-out of all of them).
 
-``python -m tsmask_lite.experiments.probe --readout aq --json PATH`` prints and writes the held-out and training
-error per action dimension every ``--eval-every`` steps (the median predictor is the reference).
+``--aq-readout`` turns on the lite VLM's ``aq_readout`` switch; here it is off unless given, although the
+training recipe has it on. Every ``--eval-every`` steps (and at the last step) it prints one JSON row, the
+mean absolute error per action dimension on the training windows and on the held-out ones (the training
+windows when the data hold none out); ``--json PATH`` writes that curve, the config and the held-out error
+of always predicting the training windows' median action, the reference. ``data/results/probes/`` holds two
+runs (``--readout aq`` without and with ``--aq-readout``), made on an earlier encoder without GroupNorm
+(RESULTS.md, "Probes and single-task runs").
+
+``python -m tsmask_lite.experiments.probe --readout aq --json PATH``
 """
 
 from __future__ import annotations
@@ -29,7 +40,8 @@ READOUTS = ("aq", "all")
 
 
 def _error(vlm, head, readout: str, dataset: DemonstrationDataset) -> list[float]:
-    """Mean absolute error per action dimension of the first action, on up to 500 windows."""
+    """Mean absolute error per action dimension of the first action, on every window or, for more than
+    999, an evenly strided subset of 500 to 750 of them."""
     with torch.no_grad():
         batch = dataset.batch(np.arange(0, len(dataset), max(1, len(dataset) // 500)))
         return (_predict(vlm, head, readout, batch) - batch["actions"][:, 0]).abs().mean(0).tolist()
