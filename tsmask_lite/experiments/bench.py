@@ -16,6 +16,10 @@ Latency does not depend on the weights: the TS-Mask model is the shipped policy 
 the two baseline heads are freshly initialised at the same width and depth. ReMask decodes as the
 policy does (its header: sampled tokens for the shipped one); the autoregressive head decodes greedily,
 its better setting in the evaluation (and the cheaper one, so the speed-up is not flattered).
+The JSON's ``checkpoint`` is the path the weights were read from, not a fingerprint of them: a file
+later replaced at that path (as the shipped checkpoint has been) no longer is what was timed.
+``data/results/bench/demos80_policy.json`` names the shipped path but was timed on an earlier
+checkpoint of the same sizes; ``bench/shipped_policy_run_*.json`` are the shipped weights.
 """
 
 from __future__ import annotations

@@ -5,6 +5,10 @@ demonstration windows that training and the ablations use) and adds the error of
 training set's median action: the scale on which the ablation tables' errors are read (notebook 07).
 Offline error is not success: a head can predict the expert's chunks well on average and still fail in
 the environment (the L1-regression baseline does: RESULTS.md, "Action heads").
+The JSON keys each result by the checkpoint's path, not by its weights: ``data/results/heads/offline_mae.json``
+names ``data/checkpoints/policy/tsmask_policy.safetensors``, which held the 40-demonstration policy when it
+ran (its ``val_mae`` equals that run's last one in ``data/results/other_recipes/demos40/train_log.jsonl``),
+not the policy shipped there now.
 """
 
 from __future__ import annotations
