@@ -1,5 +1,6 @@
 """The autoregressive and regression baselines, and the speed benchmark's output."""
 
+import hashlib
 import json
 
 import torch
@@ -74,6 +75,13 @@ def test_bench_command_writes_the_headline_keys(tmp_path):
     assert result["host_reference_ms"] == result["1_thread"]["host_reference_ms"]      # timed in the same rounds
     assert result["realtime_factor"] == result["remask_ms"] / 1000 / (result["execute"] * CONTROL_TIMESTEP)
     assert set(result["remask_ms_by_iters"]) == {"1", "2", "4", "8", "16"}
+    assert result["checkpoint_sha256"] == hashlib.sha256((out / "policy.safetensors").read_bytes()).hexdigest()
+
+
+def test_bench_default_checkpoint_is_the_shipped_policy():
+    from tsmask_lite.experiments.bench import SHIPPED
+
+    assert SHIPPED.is_file() and SHIPPED.parts[-4:] == ("data", "checkpoints", "policy", "tsmask_policy.safetensors")
 
 
 def test_bench_control_rate_is_the_environments():

@@ -380,7 +380,7 @@ REQUIRED = {
                    "data/results/heads/tsmask_greedy.json", "data/results/heads/autoregressive_sampled.json",
                    "data/results/heads/autoregressive_greedy.json", "data/results/heads/regression.json",
                    "data/results/replicates/torchrun/table1.json", "data/results/replicates/seed1/table1.json",
-                   "data/results/replicates/seed2/table1.json", "data/results/bench/demos80_policy.json",
+                   "data/results/replicates/seed2/table1.json",
                    "data/results/bench/shipped_policy_run_1.json",
                    "data/results/shipped_decoding/temperature_2.0_execute_2_validation.json",
                    "data/results/expert_check.json", "data/results/env_bench.json"],

@@ -16,8 +16,8 @@
 # %% [markdown]
 # # 04 · Training the expert and ReMask inference
 #
-# Time to train. On a toy task small enough for a laptop, this notebook trains the expert with the paper's
-# losses and then watches **ReMask** fill a fully masked grid, iteration by iteration.
+# On a toy task small enough for a laptop: train the expert with the paper's losses, then watch **ReMask**
+# fill a fully masked grid, iteration by iteration.
 #
 # **You will learn**
 # 1. the masked-token loss and the step-unroll loss, and how they combine;
@@ -26,14 +26,16 @@
 # 4. accuracy and time against the number of iterations $I$, and what happens when the answer has two modes;
 # 5. what 1D against 2D training masks, and the step-unroll loss, change on this toy.
 #
+# **Time:** about 3.3 min in full (it trains a toy model for a minute), 31 s in fast mode. **Needs:** the
+# tokenizer (01), the 2D mask (02) and the expert with its conditioning (03).
+#
 # **In the paper** (Sec. "Training and Inference"): $\mathcal{L}_{\text{mask}} = \sum_{i\in\mathcal{M}}
-# -\log p_\theta(a_i \mid \tilde{\mathbf{a}}_{\setminus\mathcal{M}}, \mathbf{H})$, a sum over the masked set (the course's
-# `tsmask_lite/losses.py` divides it by $|\mathcal{M}|$, a mean, so the loss does not grow with the number masked);
-# "after the first forward pass, high-confidence predictions are filled back into the sequence, and a second prediction is performed on the remaining masked positions",
-# $\mathcal{L} = \frac{\mathcal{L}_{\text{mask}} + \lambda\mathcal{L}_{\text{unroll}}}{1+\lambda}$. At inference, "we compute a
-# confidence score for each predicted token and, before the next iteration, re-mask the lowest-confidence
-# $m_i=\lceil \gamma(\tfrac{i}{I})\cdot|\Omega_i|\rceil$ tokens, where $|\Omega_i|$ denotes the number of tokens filled at
-# iteration $i$ and $\gamma(\cdot)$ is a cosine scheduler." The code: `tsmask_lite/losses.py`,
+# -\log p_\theta(a_i \mid \tilde{\mathbf{a}}_{\setminus\mathcal{M}}, \mathbf{H})$, a sum over the masked set
+# (`tsmask_lite/losses.py` takes the mean, so the loss does not grow with the number masked); the step unroll fills
+# "high-confidence predictions ... back into the sequence" and predicts the rest again,
+# $\mathcal{L} = \frac{\mathcal{L}_{\text{mask}} + \lambda\mathcal{L}_{\text{unroll}}}{1+\lambda}$; at inference
+# ReMask re-masks "the lowest-confidence $m_i=\lceil \gamma(\tfrac{i}{I})\cdot|\Omega_i|\rceil$ tokens, where
+# $|\Omega_i|$ denotes the number of tokens filled at iteration $i$". The code: `tsmask_lite/losses.py`,
 # `tsmask_lite/decoding.py`, `tsmask_lite/course/toy_task.py`.
 
 # %%
@@ -113,9 +115,8 @@ assert show.actions.abs().max() <= 1 and show.tokens.shape == (400, 8, 3)
 # ## Step 2 · The losses
 #
 # The masked-token loss is a cross-entropy over the **masked positions only**: the unmasked tokens are inputs,
-# not questions. The step-unroll loss then runs a second pass: the first pass's most confident predictions are
-# written back into the grid, as many stay masked as the ReMask rule would leave at a random iteration, and the
-# cross-entropy is taken again on what is still masked. The second pass trains the model on the kind of grid it
+# not questions. The step-unroll loss runs a second pass: the first pass's most confident predictions are written
+# back, as many stay masked as ReMask would leave at a random iteration, and the cross-entropy is taken again. The second pass trains the model on the kind of grid it
 # meets at inference: one partly filled by its own predictions rather than by the ground truth.
 
 # %%
@@ -144,8 +145,8 @@ assert ((second_inputs == fresh.mask_id) == still_masked).all()
 # ## Step 3 · Training
 #
 # A short run you can watch: AdamW, warm-up then cosine decay, fresh samples every step, 2D masks and
-# $\lambda = 0.5$ (the paper's setting). It takes about a minute at full size. For the rest of the notebook we
-# load the checkpoint the course ships, trained the same way for longer (the command is printed below); set
+# $\lambda = 0.5$ (the paper's). The rest of the notebook loads the shipped checkpoint, trained the same way for
+# longer (its command is printed below); set
 # `TRAIN_FROM_SCRATCH = True` above to train that one here instead (about 5-10 minutes on 2 cores).
 
 # %%
@@ -173,7 +174,7 @@ assert np.mean(demo_losses[-10:]) < np.mean(demo_losses[:10]) - 0.3, "the loss w
 #
 # Decode one "trace a circle" chunk with $I = 8$. Top row: which tokens were fixed at an earlier iteration
 # (grey), fixed now (green), or re-masked (orange). Bottom row: the confidence (probability of the sampled
-# token) of every token filled at that iteration. The lowest-confidence ones are the ones re-masked.
+# token) of every token filled at that iteration; the lowest are re-masked.
 
 # %%
 circle = (val.family == 0).nonzero()[0].item()
@@ -233,9 +234,8 @@ assert all(p <= m for p, m in zip(paper[1:], maskgit[1:])) and paper[3] < maskgi
 # $$m_i=\left\lceil \gamma\!\left(\tfrac{i}{I}\right)|\Omega_i|\right\rceil, \qquad \gamma(u) = \cos\left(\tfrac{\pi u}{2}\right),$$
 #
 # where `filled` is $|\Omega_i|$, the number of tokens filled at iteration $i$ of $I$. One detail: $\gamma(1) = 0$,
-# so nothing stays masked after the last iteration ("this procedure repeats until $i=I$, yielding a fully
-# determined discrete token sequence"); in floating point `math.cos(math.pi / 2)` is $6.1 \cdot 10^{-17}$, not 0,
-# and its ceiling would leave one token masked. The checker runs the schedules of `remask_counts`.
+# so nothing stays masked after the last iteration; in floating point `math.cos(math.pi / 2)` is
+# $6.1 \cdot 10^{-17}$, and its ceiling would leave one token masked. The checker runs the schedules of `remask_counts`.
 
 # %%
 # EXERCISE: remask_count
@@ -257,8 +257,7 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # arg-max token; that token's confidence is its probability under `softmax(logits)`. In each sample, mask again
 # the $m$ filled tokens of lowest confidence (write `mask_id` there). Tokens kept at an earlier iteration are
 # neither changed nor ranked: the model's logits at those positions are ignored. Return `(tokens, mask)`, the grid
-# and the bool mask after the iteration. The checker replays every iteration of three greedy decodes of
-# `remask_decode`, from the fully masked grid to the last iteration ($m = 0$). Hint:
+# and the bool mask after the iteration. The checker replays every iteration of three greedy decodes. Hint:
 # `torch.where(mask, confidence, torch.inf)` keeps kept tokens out of the ranking, and `argsort` over each
 # sample's flattened grid finds the lowest $m$.
 
@@ -340,23 +339,20 @@ assert reveal[4] > reveal[0] + 0.1, "the model does condition on tokens it is sh
 
 
 # %% [markdown]
-# What the numbers say, honestly: at this scale (270k parameters, 3000 steps) the iterations clearly help
-# where the instruction fixes the answer, but on the two-mode instructions the model rarely commits to one
-# mode, so mode agreement stays well below 1 for every $I$. It does use the tokens it is shown (the reveal test
-# rises with the number of revealed frames), yet weakly; and the confidence rule makes it worse, because the
-# tokens both modes agree on (the radius, the first steps) are the most confident and are fixed first, while
-# the tokens that decide the mode are all low-confidence and are filled last, many in the same pass. Things to
-# try: train longer, `rule="maskgit"`, a lower `temperature`, or noise on the confidence (MaskGIT does this).
+# What the numbers say: at this scale (270k parameters, 3000 steps) the iterations help where the instruction
+# fixes the answer, but on the two-mode instructions the model rarely commits, so mode agreement stays well below
+# 1 for every $I$. It does use the tokens it is shown (the reveal test rises), weakly; and the confidence rule
+# fixes first the tokens both modes agree on (the most confident) and leaves the deciding ones for the last
+# passes. Things to try: train longer, `rule="maskgit"`, a lower `temperature`, or noise on the confidence.
 
 # %% [markdown]
 # ## Step 7 · 1D against 2D training masks, and the step-unroll loss
 #
-# The course ships four toy models trained identically (3000 steps, same seed, same data stream) but for the
-# training mask and $\lambda$: the paper's 2D mask with and without the step-unroll loss, the 1D mask at the same
-# $r$, and the 1D mask at the 2D mask's count (notebook 02). Each is decoded with $I = 8$ on the same
-# validation set. The $\pm$ is a 95% bootstrap interval over validation chunks; it does *not* include the
-# variation between training seeds, which one run each cannot show. Read small differences as "no evidence
-# either way".
+# The course ships four toy models trained identically (3000 steps, one seed, one data stream) but for the
+# training mask and $\lambda$: 2D with and without the step-unroll loss, 1D at the same $r$, and 1D at the 2D
+# mask's count (notebook 02), each decoded with $I = 8$ on the same validation set. The $\pm$ is a 95% bootstrap
+# interval over validation chunks; it leaves out the variation between training seeds, so read small
+# differences as "no evidence either way".
 
 # %%
 def bootstrap_interval(values, n=1000, seed=0):
@@ -405,16 +401,13 @@ assert overlap(variants["2d"]["mae_ci"], variants["2d_no_unroll"]["mae_ci"]), "c
 
 # %% [markdown]
 # What this toy says (one training seed each, so only large gaps count):
-# - the **1D mask at the same $r$** decodes with clearly the lowest error. It also masks less during training
-#   (64% of the grid on average against 77%, notebook 02), so it trains more on nearly complete grids, which is
-#   what the later ReMask iterations look like;
-# - **2D against 1D at the matched count**: no difference beyond noise. On this toy the *amount* masked matters,
-#   the *shape* does not show;
+# - the **1D mask at the same $r$** decodes with clearly the lowest error. It masks less in training (64% of the
+#   grid against 77%, notebook 02), so it trains more on nearly complete grids, like the later ReMask iterations;
+# - **2D against 1D at the matched count**: no difference beyond noise: the *amount* masked matters here, not the *shape*;
 # - **with and without the step-unroll loss**: no difference beyond noise at this budget.
 #
-# None of this contradicts the paper, whose 2D gains on LIBERO (its Table III) are 0.8 to 6.6 points on long, structured robot
-# tasks after far more training; it shows why notebook 07 compares against the matched 1D mask, over several
-# training seeds and enough episodes to see a few points' difference.
+# None of this contradicts the paper, whose 2D gains on LIBERO (Table III) are 0.8 to 6.6 points after far more
+# training; it is why notebook 07 also compares with the matched 1D mask, over three training seeds.
 
 # %% [markdown]
 # ## Summary
@@ -422,15 +415,12 @@ assert overlap(variants["2d"]["mae_ci"], variants["2d_no_unroll"]["mae_ci"]), "c
 # - Training: cross-entropy on the masked tokens only, plus the step-unroll pass on a grid partly filled by
 #   the model's own predictions; $\mathcal{L} = (\mathcal{L}_{mask} + \lambda \mathcal{L}_{unroll})/(1+\lambda)$.
 # - ReMask: every masked token is predicted, the least confident $\lceil \gamma(i/I)|\Omega_i|\rceil$ are masked
-#   again, kept tokens never change; the grid is complete after $I$ iterations, each at most one expert pass (the
-#   VLM runs once). On the toy's 24 tokens at $I = 8$ that is 7 passes: the first iteration re-masks all 24
-#   ($\lceil \gamma(1/8) \cdot 24 \rceil = \lceil 23.5 \rceil$), so the second sees the same grid and reuses its logits
-#   (`remask_passes`).
+#   again, kept tokens never change. At $I = 8$ the first iteration re-masks everything
+#   ($\lceil \gamma(1/8) \cdot 24 \rceil = 24$), so the second reuses its logits: 7 expert passes (`remask_passes`).
 # - The paper's count rule compounds and fixes tokens sooner than MaskGIT's.
-# - One pass samples every token independently; more iterations give more coherent chunks here, mostly where
-#   the instruction fixes the answer. Committing to one of two modes is the hard part for a small model.
-# - The toy's variant table is one seed each: notebook 07 repeats the comparison on the robot tasks with
-#   enough episodes to tell differences from noise.
+# - More iterations give more coherent chunks, mostly where the instruction fixes the answer; committing to one
+#   of two modes is the hard part for a small model.
+# - The toy's variant table is one seed each: notebook 07 repeats it on the robot tasks over three seeds.
 #
 # **Next:** 05 · the dm-control tasks: the robot, its cameras, and the scripted experts whose demonstrations the
 # policy learns from.

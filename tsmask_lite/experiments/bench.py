@@ -16,15 +16,14 @@ Latency does not depend on the weights: the TS-Mask model is the shipped policy 
 the two baseline heads are freshly initialised at the same width and depth. ReMask decodes as the
 policy does (its header: sampled tokens for the shipped one); the autoregressive head decodes greedily,
 its better setting in the evaluation (and the cheaper one, so the speed-up is not flattered).
-The JSON's ``checkpoint`` is the path the weights were read from, not a fingerprint of them: a file
-later replaced at that path (as the shipped checkpoint has been) no longer is what was timed.
-``data/results/bench/demos80_policy.json`` names the shipped path but was timed on an earlier
-checkpoint of the same sizes; ``bench/shipped_policy_run_*.json`` are the shipped weights.
+The JSON's ``checkpoint`` is the path the weights were read from and ``checkpoint_sha256`` the file's
+digest, so a file later replaced at that path is not mistaken for what was timed.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -39,7 +38,7 @@ from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.utils.atomic import write_json_atomic
 
 CONTROL_TIMESTEP = 0.05          # seconds per action (tsmask_lite.envs.tasks.CONTROL_TIMESTEP)
-SHIPPED = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
+SHIPPED = Path(__file__).resolve().parents[2] / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
 
 
 def observation(policy: TSMaskPolicy, batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -129,6 +128,7 @@ def main(argv: list[str] | None = None) -> None:
     policy, _ = TSMaskPolicy.load(args.checkpoint)
     result = run_bench(policy, args.repeats)
     result["checkpoint"] = os.path.relpath(args.checkpoint)        # no machine-specific prefix in the JSON
+    result["checkpoint_sha256"] = hashlib.sha256(args.checkpoint.read_bytes()).hexdigest()
     result["command"] = "python -m tsmask_lite.bench " + " ".join(sys.argv[1:] if argv is None else argv)
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=1))
     if args.json:
