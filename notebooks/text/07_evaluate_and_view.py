@@ -13,8 +13,6 @@
 #     name: python3
 # ---
 
-# %%
-
 # %% [markdown]
 # # 07 · Evaluate the policy, compare with the paper, and watch it in 3D
 #
