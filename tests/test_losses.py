@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from tsmask_lite.losses import combine_losses, masked_token_loss, ts_mask_loss, unroll_inputs
+from tsmask_lite.losses import combine_losses, masked_token_loss, ts_mask_loss, unroll_backfill_skipped, unroll_inputs
 
 B, T, D, V = 3, 4, 3, 256
 
@@ -128,3 +128,9 @@ def test_neighbour_targets_from_the_cached_table_equal_the_gaussian_computed_per
     soft_inference = neighbour_targets(targets, 256, sigma=1.25)
     (soft_inference * logits).sum().backward()
     assert logits.grad is not None and not soft.requires_grad
+
+
+def test_unroll_backfills_nothing_for_the_first_iteration_and_single_token_grids():
+    share = unroll_backfill_skipped(samples=20_000)
+    assert 1 / 7 < share < 0.3          # at least every sample drawn at i = 1 (1 in 7 at I = 8), not most
+    assert unroll_backfill_skipped(T=1, D=1, samples=100) == 1.0   # one masked token always stays masked

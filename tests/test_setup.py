@@ -94,6 +94,8 @@ def test_notebook_style(path):
     first, last = "".join(cells[0]["source"]), "".join(cells[-1]["source"])
     assert cells[0]["cell_type"] == "markdown" and first.startswith("# "), "open with a title"
     assert "learn" in first.lower(), "say what the student will learn"
+    assert "**Time:**" in first and "**Needs:**" in first, "say how long it takes and what it needs from earlier notebooks"
+    assert "**Next:**" in last, "end with the next step"
     assert cells[-1]["cell_type"] == "markdown" and "summary" in last.lower(), "end with a summary"
     code = ["".join(c["source"]) for c in cells if c["cell_type"] == "code"]
     assert "fast_mode()" in code[0], "the first code cell is the setup cell with the fast-mode switch"

@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from tsmask_lite.decoding import remask_gamma
-from tsmask_lite.masking import lowest_k
+from tsmask_lite.masking import lowest_k, make_mask, sample_mask_ratio
 
 
 def neighbour_targets(targets: torch.Tensor, num_bins: int, sigma: float) -> torch.Tensor:
@@ -95,6 +95,17 @@ def unroll_inputs(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tenso
         tokens = torch.where(mask, predicted, targets)
         tokens = torch.where(still_masked, torch.full_like(tokens, mask_id), tokens)
     return tokens, still_masked
+
+
+def unroll_backfill_skipped(T: int = 8, D: int = 4, num_iters: int = 8, samples: int = 100_000, seed: int = 0) -> float:
+    """Share of training samples (2D masks, ``sample_mask_ratio``) whose step-unroll pass back-fills
+    nothing: ``unroll_inputs`` keeps ceil(gamma(i/I) |M|) masked, which is all of M when i = 1 and
+    |M| <= 52 at I = 8. For those samples the second pass repeats the first, lowering the effective lambda."""
+    generator = torch.Generator().manual_seed(seed)
+    mask = make_mask("2d", samples, T, D, sample_mask_ratio(samples, generator), generator)
+    logits = torch.randn(samples, T, D, 8, generator=generator)      # the count does not depend on the logits
+    _, still_masked = unroll_inputs(logits, torch.zeros(samples, T, D, dtype=torch.long), mask, 8, num_iters, generator)
+    return (still_masked == mask).flatten(1).all(dim=1).float().mean().item()
 
 
 def combine_losses(mask_loss: torch.Tensor, unroll_loss: torch.Tensor, lam: float = 0.5) -> torch.Tensor:

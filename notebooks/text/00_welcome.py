@@ -26,6 +26,8 @@
 # 2. the big picture of the paper's architecture (its Fig. 1, "Overview of TS-Mask VLA");
 # 3. the map of the course, and how its *fast mode* works.
 #
+# **Time:** about 14 s in full, 11 s in fast mode. **Needs:** nothing; start here.
+#
 # Where this sits in the paper: the whole Method section. The paper's one-sentence summary is
 # > "The framework consists of three core components: (1) a VLM backbone that encodes visual observations and
 # > text instructions [...]; (2) a Discrete Diffusion Action Expert that generates discrete action tokens [...];

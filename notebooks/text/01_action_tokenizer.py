@@ -28,6 +28,8 @@
 # 4. why the paper chose uniform bins and not a VQ-VAE codebook, measured on real-looking actions;
 # 5. to write the encoder yourself (exercise with a check function).
 #
+# **Time:** about 20 s in full, 13 s in fast mode. **Needs:** notebook 00's set-up check.
+#
 # **In the paper** (Sec. "Uniform Quantized Action Tokenization"): each normalised scalar
 # $\hat a_i \in [-1, 1]$ "is independently quantized into one of $V=256$ uniform bins [...] define 257 bin edges
 # $e_j = -1 + \frac{2j}{256},\ j = 0, \ldots, 256$. We use left-closed and right-open bins $[e_j, e_{j+1})$ (with

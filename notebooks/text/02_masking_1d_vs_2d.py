@@ -26,6 +26,8 @@
 # 4. how often each scheme hides whole frames or whole dimensions: the structure the paper says matters;
 # 5. to implement the temporal stage yourself (exercise).
 #
+# **Time:** about 26 s in full, 14 s in fast mode. **Needs:** the $T \times D$ token grid of notebook 01.
+#
 # **In the paper** (Sec. "Temporal-spatial 2D Token Masking"): "For each sample, we draw
 # $t \sim \mathrm{Uniform}(0,1)$ and compute the masking ratio via a cosine schedule $r = \cos\left(\frac{\pi}{2} t\right)$.
 # [...] In the temporal masking stage, we randomly select $\mathrm{round}(rT)$ time frames and mask all $D$ action

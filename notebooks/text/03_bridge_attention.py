@@ -28,6 +28,8 @@
 # 4. RoPE, as a picture and as a checked property (scores depend on position differences only);
 # 5. layer-aligned conditioning against last-layer-only, and what each part costs in parameters and time.
 #
+# **Time:** about 31 s in full, 13 s in fast mode. **Needs:** the token grid (01) and the 2D mask (02).
+#
 # **In the paper** (Sec. "Bridge Attention Block"):
 # $$\alpha=\mathrm{softmax}\!\left(\frac{\left[QK_{\text{self}}^{\top},\; QK_{\text{AQ}}^{\top},\; \tanh(g)\,QK_{\text{task}}^{\top}\right]}{\sqrt{d_h}}\right),
 # \qquad \mathrm{Z}_{bridge}=\alpha\left[V_{\text{self}};\, V_{\text{AQ}};\, V_{\text{task}}\right]$$

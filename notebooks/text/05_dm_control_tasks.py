@@ -28,6 +28,8 @@
 #    actions, and how many $T = 8$ chunks run past an episode end;
 # 5. how to replay any episode in 3D in the browser (viser).
 #
+# **Time:** about 31 s in full, 18 s in fast mode. **Needs:** notebook 00's rendering check and the tokenizer of 01.
+#
 # **In the paper** (Sec. "Experiment Setup"): LIBERO's Spatial, Object, Goal and Long suites test spatial
 # relations, object identity, goals in one layout, and long two-stage tasks. The code: `tsmask_lite/envs/`,
 # `tsmask_lite/pipeline/collect.py`, `tsmask_lite/pipeline/data.py`, `tsmask_lite/pipeline/viewer.py`.

@@ -24,7 +24,11 @@
 # 2. the training recipe: AdamW with warm-up and cosine decay, random-shift augmentation, the loss below;
 # 3. how a short run's loss falls, and what the shipped policy's full run looked like;
 # 4. what the trained model learned: how much attention each block gives to its own tokens, the Action Queries
-#    and the task tokens, and the learned gate $\tanh(g)$ per layer.
+#    and the task tokens, and the learned gate $\tanh(g)$ per layer;
+# 5. every way the shipped policy differs from the paper, and what each difference measured.
+#
+# **Time:** about 76 s in full (a short training run); 06 and 07 take about 28 s together in fast mode. **Needs:** the pieces of
+# 01-04 and the demonstrations of 05 (the fast mode uses the small sample shipped in `data/sample`).
 #
 # **In the paper** (Sec. "Training and Inference"): the expert is trained with the masked-token loss and the
 # step-unroll loss,
@@ -33,10 +37,9 @@
 #
 # where $\mathcal{L}_{mask}$ is the cross-entropy on the positions hidden by the 2D mask and $\mathcal{L}_{unroll}$
 # the cross-entropy of a second pass on the positions still masked after the first pass's most confident
-# predictions are filled in. The course's recipe minimises more than this $\mathcal{L}$: it adds `aux_weight` (1.0)
-# times an auxiliary L1 regression of the chunk (`aux_loss`, a course-scale addition, unused at inference), so the
-# `loss` it logs is $\mathcal{L} + \mathcal{L}_{aux}$, not the paper's $\mathcal{L}$; `mask_loss` and `unroll_loss` are logged
-# on their own. The code: `tsmask_lite/pipeline/policy.py`, `tsmask_lite/pipeline/train.py`.
+# predictions are filled in. The course adds an auxiliary L1 regression of the chunk, $\mathcal{L}_{aux}$ (Step 2),
+# so the `loss` it logs is $\mathcal{L} + \mathcal{L}_{aux}$; `mask_loss` and `unroll_loss` are logged on their own.
+# The code: `tsmask_lite/pipeline/policy.py`, `tsmask_lite/pipeline/train.py`.
 
 # %%
 import shutil
@@ -52,9 +55,11 @@ seed_everything(0)
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from IPython.display import Markdown, display
 
 from tsmask_lite.course.exercises import check_masked_cross_entropy
 from tsmask_lite.course.viz import CYCLE, plot_curves, plot_token_grid
+from tsmask_lite.losses import unroll_backfill_skipped
 from tsmask_lite.masking import make_mask, sample_mask_ratio
 from tsmask_lite.pipeline.config import TrainConfig, train_config_from_file
 from tsmask_lite.pipeline.data import DemonstrationDataset
@@ -117,14 +122,13 @@ assert (batch["tokens"] >= 0).all() and (batch["tokens"] < 256).all()
 # python -m tsmask_lite.train --config configs/policy.json --lam 0 --out runs/no_unroll   # one change
 # ```
 #
-# Several choices go beyond the paper, each a switch that is on in the shipped recipe (docs/design.md, section
-# 4.2, lists them with why and what was measured): FiLM in the image encoder and the pooled instruction (notebook
-# 03), GroupNorm in the image encoder, the Action Queries' read-out and summary, the auxiliary L1 regression
-# (`aux_weight`), neighbour-bin targets, the random-shift augmentation and task weights. The one that changes the
-# cross-entropy itself: `bin_sigma` (1.5) replaces the one-hot target by a Gaussian over neighbouring bins (uniform
-# bins are ordered, so bin 130 is a better guess than bin 5 when the answer is 128; `--bin-sigma 0` is the paper's
-# plain cross-entropy). A killed run started again with the same command resumes from `state.safetensors` and draws
-# exactly the batches, masks and augmentations an uninterrupted run would have drawn.
+# A killed run started again with the same command resumes from `state.safetensors` and draws exactly the
+# batches, masks and augmentations an uninterrupted run would have drawn.
+#
+# **The shipped policy against the paper.** The recipe goes beyond the paper in many places, most of them switches
+# you can turn off (`--film false`, `--bin-sigma 0`, `--aux-weight 0`, ...). The table below is section 4.0 of
+# `docs/design.md`, read from that file; its sections 4.1-4.3 give each row's JSON and command. One row is computed
+# here: how often the step-unroll pass back-fills nothing.
 
 # %%
 recipe = train_config_from_file(RECIPE)
@@ -133,13 +137,22 @@ for group, values in recipe.to_dict().items():
 assert recipe.loss.mask_scheme == "2d" and recipe.loss.lam == 0.5 and recipe.model.layer_aligned
 assert TrainConfig.from_dict(recipe.flat()) == recipe          # one flag per field: the flat form is the same config
 
+# %%
+design = Path("../docs/design.md").read_text()
+table = design.split("<!-- course-vs-paper table: notebook 06 renders the table between these markers -->")[1]
+table = table.split("<!-- end of course-vs-paper table -->")[0]
+display(Markdown(table))
+skipped = unroll_backfill_skipped(T=recipe.model.T, D=4, num_iters=recipe.decoding.num_iters)
+print(f"samples whose unroll pass back-fills nothing: {100 * skipped:.1f}%")
+assert f"{100 * skipped:.1f}% of training samples" in table, "docs/design.md states the share measured here"
+assert table.count("\n|") >= 15, "one row per difference"
+
 # %% [markdown]
 # ## Step 3 · A short training run
 #
 # A small model (width 32, one layer) on the data above, long enough to see the loss fall. The log is one JSON
-# object per logged step (`log.jsonl`); the held-out metrics come from greedy ReMask decoding. In the plot, "total"
-# is the logged `loss`: the combined cross-entropy $\mathcal{L}$ (with neighbour-bin targets) plus the auxiliary L1
-# term, so it is not a pure cross-entropy although the axis says so; "mask" and "unroll" are the two cross-entropies.
+# object per logged step (`log.jsonl`); the held-out metrics come from greedy ReMask decoding. The plot separates
+# the two cross-entropies from the logged total, which adds the auxiliary L1 term.
 
 # %%
 run = Path("../data/cache/nb06_run")
@@ -152,9 +165,9 @@ policy = train(short, progress=False)
 log = read_log(run / "log.jsonl")
 steps = [r["step"] for r in log]
 fig, ax = plt.subplots(figsize=(7, 3.4))
-plot_curves(steps, {"total": [r["loss"] for r in log], "mask": [r["mask_loss"] for r in log],
-                    "unroll": [r["unroll_loss"] for r in log]}, ax=ax, xlabel="step", ylabel="cross-entropy (nats)",
-            title="A short run: the training loss")
+plot_curves(steps, {"logged loss: L + L1 aux": [r["loss"] for r in log], "mask cross-entropy": [r["mask_loss"] for r in log],
+                    "unroll cross-entropy": [r["unroll_loss"] for r in log]}, ax=ax, xlabel="step",
+            ylabel="loss (cross-entropies in nats)", title="A short run: the training loss")
 plt.show()
 print(f"loss {log[0]['loss']:.3f} -> {log[-1]['loss']:.3f} in {log[-1]['elapsed_s']:.0f} s")
 assert log[-1]["loss"] < log[0]["loss"] - 0.3, "the loss fell"
@@ -174,10 +187,8 @@ assert log[-1]["loss"] < log[0]["loss"] - 0.3, "the loss fell"
 # `python -m tsmask_lite.collect --config configs/policy.json`, from the repository root). On the machine the course
 # is measured on (2 cores, torch 2.13.0, 2 threads) the retrain gives the shipped weights bit for bit, and the cell
 # below checks it when you retrain; another CPU, torch version or thread count gives a different run of the same
-# recipe, and runs of this recipe differ in success by several points (notebook 07). Below, its "training loss" is
-# the logged `loss` ($\mathcal{L}$ plus the auxiliary L1 term), so its "nats" axis is not pure cross-entropy; the
-# held-out accuracy comes from greedily decoded chunks on the held-out windows, and the same log's `val_mae` (their
-# mean absolute action error) is the "held-out action error" of the summary.
+# recipe, and runs of this recipe differ in success by several points (notebook 07). Below, the logged loss and
+# the held-out accuracy of greedily decoded chunks; the log's `val_mae` is their mean absolute action error.
 
 # %%
 shipped, meta = TSMaskPolicy.load(SHIPPED)
@@ -201,8 +212,9 @@ print("decoding:", meta["decoding"], "| code version:", meta["code_version"])
 full = read_log(SHIPPED_LOG)
 val = [r for r in full if "val_mae" in r]
 fig, axes = plt.subplots(1, 2, figsize=(12, 3.4))
-plot_curves([r["step"] for r in full], {"training loss": [r["loss"] for r in full]}, ax=axes[0], xlabel="step",
-            ylabel="nats", title="Shipped run: training loss (neighbour-bin targets)")
+plot_curves([r["step"] for r in full], {"logged loss: L + L1 aux": [r["loss"] for r in full],
+                                         "mask cross-entropy": [r["mask_loss"] for r in full]}, ax=axes[0], xlabel="step",
+            ylabel="loss", title="Shipped run: training loss (neighbour-bin targets)")
 plot_curves([r["step"] for r in val], {"exact token": [r["val_token_acc"] for r in val],
                                        "within 2 bins": [r["val_within_2"] for r in val]},
             ax=axes[1], xlabel="step", ylabel="share of held-out tokens", title="Shipped run: held-out accuracy")

@@ -25,8 +25,8 @@
 # 4. the ablations (Tables III and IV, and the bridge) as paired differences;
 # 5. how ReMask refines one chunk, seen in the 3D viewer, and what went wrong in the failures.
 #
-# **Time:** about 3.6 min in full, 15 s in fast mode (`TSMASK_FAST=1`: two tasks, one episode each; the tables
-# are read from `data/results/`). **Needs:** notebook 06's shipped checkpoint and its *header* (the settings
+# **Time:** about 3.6 min in full; 06 and 07 take about 28 s together in fast mode (two tasks, one episode
+# each; the tables are read from `data/results/`). **Needs:** notebook 06's shipped checkpoint and its *header* (the settings
 # stored in the checkpoint file beside the weights: decoding iterations $I$, sampling temperature, how many
 # actions to execute per chunk), notebook 05's tasks and notebook 04's ReMask.
 #

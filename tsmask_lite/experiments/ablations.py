@@ -1,8 +1,11 @@
 """``python -m tsmask_lite.experiments.ablations``: the paper's ablations at course scale (notebook 07).
 
 ``--table masks`` (Table III: 2D masks against 1D at the same r and 1D at a matched masked fraction),
-``--table unroll`` (Table IV: lambda in {0, 0.5, 1}) and ``--table bridge`` (layer-aligned against
-last-layer-only conditioning, which the paper does not show). Each variant is trained with the same
+``--table unroll`` (Table IV: lambda in {0, 0.5, 1}), ``--table bridge`` (layer-aligned against
+last-layer-only conditioning, which the paper does not show) and ``--table targets`` (this course's
+Gaussian neighbour-bin targets against the paper's plain one-hot cross-entropy). The base recipe is
+``TrainConfig``'s defaults, or the ``"train"`` section of ``--config FILE`` (for example
+``configs/policy.json``), with ``--steps`` and ``--batch-size`` replacing its budget. Each variant is trained with the same
 reduced budget (``--steps``, ``--batch-size``) for every ``--seeds`` value into
 ``--runs DIR/<run_name>`` (a killed run resumes; runs shared by two tables are trained once), then scored on the held-out
 demonstration episodes (greedy ReMask: action MAE, exact tokens, tokens within 2 bins) and, with
@@ -21,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsmask_lite.pipeline.config import DataConfig, OptimConfig, TrainConfig
+from tsmask_lite.pipeline.config import DataConfig, OptimConfig, TrainConfig, train_config_from_file
 from tsmask_lite.pipeline.train import split_datasets, train, validation_metrics
 from tsmask_lite.utils.atomic import write_json_atomic
 
@@ -30,6 +33,7 @@ TABLES = {
     "masks": {"2d": {"mask_scheme": "2d"}, "1d": {"mask_scheme": "1d"}, "1d_matched": {"mask_scheme": "1d_matched"}},
     "unroll": {"lambda_0": {"lam": 0.0}, "lambda_0.5": {"lam": 0.5}, "lambda_1": {"lam": 1.0}},
     "bridge": {"layer_aligned": {"layer_aligned": True}, "last_layer": {"layer_aligned": False}},
+    "targets": {"neighbour_bins": {"bin_sigma": 1.5}, "one_hot": {"bin_sigma": 0.0}},
 }
 # two-sided 97.5% Student t quantiles by degrees of freedom (1..10)
 _T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228]
@@ -64,7 +68,7 @@ def run_name(config: TrainConfig) -> str:
     """Folder name of a run, from the switches the tables vary (so Table III's 2D run, Table IV's
     lambda = 0.5 run and the bridge table's layer-aligned run are one and the same)."""
     bridge = "aligned" if config.model.layer_aligned else "lastlayer"
-    return f"{config.loss.mask_scheme}_lam{config.loss.lam:g}_{bridge}_seed{config.seed}"
+    return f"{config.loss.mask_scheme}_lam{config.loss.lam:g}_{bridge}_sigma{config.loss.bin_sigma:g}_seed{config.seed}"
 
 
 def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episodes_per_task: int = 0,
@@ -109,7 +113,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--data", default=DataConfig.path)
+    parser.add_argument("--config", type=Path, default=None, help="base recipe: this file's train section")
+    parser.add_argument("--data", default=None, help=f"demonstrations (default: the recipe's, else {DataConfig.path})")
     parser.add_argument("--runs", type=Path, default=Path("runs/ablations"))
     parser.add_argument("--episodes-per-task", type=int, default=0, help="also evaluate in the environment")
     parser.add_argument("--workers", type=int, default=1)
@@ -119,7 +124,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes_per_task:
         from tsmask_lite.utils.runtime import configure_rendering
         configure_rendering()
-    base = TrainConfig().override(data=args.data, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
+    base = train_config_from_file(args.config) if args.config else TrainConfig()
+    base = base.override(data=args.data or base.data.path, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
                                   warmup_steps=min(OptimConfig.warmup_steps, args.steps // 10 + 1),
                                   eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
     results = run_table(args.table, base, args.seeds, args.runs, args.episodes_per_task, args.workers)
