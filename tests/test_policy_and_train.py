@@ -183,7 +183,7 @@ def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
     assert 0 <= results["variants"]["lambda_1"]["val_token_acc"]["mean"] <= 1
     assert set(results["paired"]) == {"lambda_0.5", "lambda_1"} and results["paired"]["lambda_1"]["minus"] == "lambda_0"
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [
-        "2d_lam0.5_aligned_seed0", "2d_lam0_aligned_seed0", "2d_lam1_aligned_seed0"]
+        "2d_lam0.5_aligned_sigma1.5_seed0", "2d_lam0_aligned_sigma1.5_seed0", "2d_lam1_aligned_sigma1.5_seed0"]
     again = run_table("masks", base, seeds=[0], runs=tmp_path / "runs")     # its 2D run is reused, not retrained
     assert again["runs"]["2d"] == results["runs"]["lambda_0.5"]
 
