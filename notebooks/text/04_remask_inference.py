@@ -147,7 +147,7 @@ assert ((second_inputs == fresh.mask_id) == still_masked).all()
 # A short run you can watch: AdamW, warm-up then cosine decay, fresh samples every step, 2D masks and
 # $\lambda = 0.5$ (the paper's). The rest of the notebook loads the shipped checkpoint, trained the same way for
 # longer (its command is printed below); set
-# `TRAIN_FROM_SCRATCH = True` above to train that one here instead (its header records 438 s on one thread).
+# `TRAIN_FROM_SCRATCH = True` above to train it here (438 s on one thread, its header says).
 
 # %%
 demo = make_toy_model(task, seed=0)
