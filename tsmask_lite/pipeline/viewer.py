@@ -1,4 +1,4 @@
-"""The 3D rollout viewer: recorded episodes in the browser with viser (mjviser for the MuJoCo scene).
+"""The 3D rollout viewer: recorded episodes in the browser with viser, drawn as MuJoCo draws them.
 
 ``RolloutViewer`` serves one or more episode files on 127.0.0.1 (unless told otherwise): the MuJoCo
 scene, a timeline slider, play/pause and speed, an episode picker, the instruction and the success
@@ -7,9 +7,24 @@ step drawn as a 3D path of the end effector. ``stop()`` frees the port. ``export
 self-contained HTML replay (viser's scene serializer) for notebooks.
 
 Episodes replay exactly: each file stores the physics state (``qpos``) of every step, which is set
-and pushed through MuJoCo's kinematics; nothing is re-simulated. The conversion of MuJoCo geoms to
-viser meshes is mjviser's (``ViserMujocoScene``), a maintained library that handles the
-primitives, materials and batching this would otherwise need.
+and pushed through MuJoCo's kinematics; nothing is re-simulated.
+
+The scene follows MuJoCo's renderer, so it looks like the camera images (mjviser's own scene
+does not: its meshes get glTF's default metallic material with colours read as linear, under
+viser's environment map and shadow-casting default lights):
+
+- what is drawn: the geoms and sites whose group MuJoCo's default ``mjvOption`` shows (0-2) and
+  whose alpha is above 0, each a viser primitive under its body's frame (boxes, cylinders,
+  spheres; a plane as a thin box; other shapes as meshes from mjviser's converters);
+- colour: the element's own ``rgba``, or its material's where the own is MuJoCo's default grey
+  (MuJoCo's rule), given to viser as sRGB on its matte standard material;
+- light: the model's, not viser's: no environment map, no default lights, no shadows (the arena
+  renders without them); one ambient light (headlight plus lights), the headlight as a
+  directional light from the initial camera (it does not follow the camera) and each model light
+  at its pose, a spot light's cone cut at MuJoCo's cutoff with MuJoCo's half-intensity angle
+  (where cos**exponent = 1/2). The browser lights in linear space and tone-maps, MuJoCo does
+  neither, so intensities are MuJoCo's times pi (three.js's light units) times ``AMBIENT_GAIN``
+  or ``DIFFUSE_GAIN``, fitted so the table's and the cubes' faces come out near MuJoCo's colours.
 """
 
 from __future__ import annotations
@@ -22,7 +37,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import viser
-from mjviser import ViserMujocoScene
+from mjviser.conversions import create_primitive_mesh, create_site_mesh, mujoco_mesh_to_trimesh
 
 from tsmask_lite.envs import make
 from tsmask_lite.pipeline.data import load_episode
@@ -30,6 +45,85 @@ from tsmask_lite.utils.atomic import atomic_path
 
 CAMERA_POSITION = (0.0, -0.75, 0.6)
 CAMERA_LOOK_AT = (0.0, 0.0, 0.0)
+AMBIENT_GAIN = 0.25
+DIFFUSE_GAIN = 1.3
+VISIBLE_GROUPS = mujoco.MjvOption().geomgroup.astype(bool)     # MuJoCo's default: groups 0, 1 and 2
+_DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)                            # MuJoCo's default geom and site rgba
+_PLANE_THICKNESS = 0.002
+_G = mujoco.mjtGeom
+
+
+def _rgba(own: np.ndarray, matid: int, mat_rgba: np.ndarray) -> np.ndarray:
+    """MuJoCo's colour rule: the element's own rgba, its material's if the own is the default grey."""
+    return mat_rgba[matid] if matid >= 0 and np.allclose(own, _DEFAULT_RGBA) else own
+
+
+def _node(name: str, fallback: str) -> str:
+    """A MuJoCo name as one viser path component (composer names contain '/')."""
+    return name.strip("/").replace("/", ".") or fallback
+
+
+def _rotate(quat: np.ndarray, vec: Sequence[float]) -> np.ndarray:
+    """``vec`` rotated by the unit quaternion ``quat`` (w, x, y, z)."""
+    out = np.zeros(3)
+    mujoco.mju_rotVecQuat(out, np.asarray(vec, dtype=float), np.asarray(quat, dtype=float))
+    return out
+
+
+def _add_shape(server: viser.ViserServer, path: str, model: mujoco.MjModel, kind: str, i: int) -> None:
+    """Draw geom or site ``i`` at ``path``, in its body's frame."""
+    el = model.geom(i) if kind == "geom" else model.site(i)
+    rgba = _rgba(el.rgba, int(el.matid[0]), model.mat_rgba)
+    kw = dict(color=tuple(int(round(255 * c)) for c in np.clip(rgba[:3], 0, 1)),
+              opacity=None if rgba[3] >= 1 else float(rgba[3]), cast_shadow=False, receive_shadow=False,
+              position=el.pos, wxyz=el.quat)
+    gtype, size = int(el.type[0]), el.size
+    if gtype == int(_G.mjGEOM_BOX):
+        server.scene.add_box(path, dimensions=2 * size, **kw)
+    elif gtype == int(_G.mjGEOM_PLANE):        # MuJoCo draws a plane of size 0 out to the far clip plane
+        half = [s if s > 0 else 10.0 for s in size[:2]]
+        kw["position"] = el.pos + _rotate(el.quat, (0, 0, -_PLANE_THICKNESS / 2))
+        server.scene.add_box(path, dimensions=(2 * half[0], 2 * half[1], _PLANE_THICKNESS), **kw)
+    elif gtype == int(_G.mjGEOM_CYLINDER):
+        server.scene.add_cylinder(path, radius=size[0], height=2 * size[1], radial_segments=48, **kw)
+    elif gtype == int(_G.mjGEOM_SPHERE):
+        server.scene.add_icosphere(path, radius=size[0], subdivisions=3, **kw)
+    else:                                 # capsule, ellipsoid, mesh, height field: mjviser's meshes
+        mesh = (create_site_mesh(model, i) if kind == "site" else
+                mujoco_mesh_to_trimesh(model, i) if gtype == int(_G.mjGEOM_MESH) else create_primitive_mesh(model, i))
+        server.scene.add_mesh_simple(path, vertices=mesh.vertices, faces=mesh.faces, **kw)
+
+
+def _add_lights(server: viser.ViserServer, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """MuJoCo's lights in place of viser's (see the module docstring)."""
+    server.scene.configure_environment_map(hdri=None)
+    server.scene.configure_default_lights(enabled=False, cast_shadow=False)
+
+    def colour(rgb: np.ndarray) -> tuple[tuple[int, int, int], float]:
+        peak = float(np.max(rgb))
+        return tuple(int(round(255 * c / peak)) for c in rgb) if peak > 0 else (0, 0, 0), peak
+
+    head = model.vis.headlight
+    ambient, strength = colour(np.asarray(head.ambient) + model.light_ambient[model.light_active].sum(0))
+    server.scene.add_light_ambient("/lights/ambient", color=ambient, intensity=np.pi * AMBIENT_GAIN * strength)
+    if head.active:
+        rgb, strength = colour(np.asarray(head.diffuse))
+        server.scene.add_light_directional("/lights/headlight", color=rgb, intensity=np.pi * DIFFUSE_GAIN * strength,
+                                           position=np.subtract(CAMERA_POSITION, CAMERA_LOOK_AT))
+    for i in np.flatnonzero(model.light_active):
+        rgb, strength = colour(model.light_diffuse[i])
+        intensity = np.pi * DIFFUSE_GAIN * strength
+        pos, direction, path = data.light_xpos[i], data.light_xdir[i], f"/lights/{_node(model.light(i).name, f'light{i}')}"
+        ltype = int(model.light_type[i])
+        if ltype == int(mujoco.mjtLightType.mjLIGHT_DIRECTIONAL):     # shines from its position towards the origin
+            server.scene.add_light_directional(path, color=rgb, intensity=intensity, position=-direction)
+        elif ltype == int(mujoco.mjtLightType.mjLIGHT_POINT):
+            server.scene.add_light_point(path, color=rgb, intensity=intensity, decay=0.0, position=pos)
+        elif ltype == int(mujoco.mjtLightType.mjLIGHT_SPOT):
+            cutoff, exponent = np.radians(model.light_cutoff[i]), model.light_exponent[i]
+            half = np.arccos(2 * 0.5 ** (1 / exponent) - 1) if exponent > 0 else cutoff
+            server.scene.add_light_spot(path, color=rgb, intensity=intensity, angle=float(min(half, cutoff)),
+                                        penumbra=1.0, decay=0.0, direction=direction, position=pos)
 
 
 class _Scene:
@@ -40,14 +134,36 @@ class _Scene:
         env.reset()
         self.physics = env.physics
         self.model, self.data = env.physics.model.ptr, env.physics.data.ptr
-        self.scene = ViserMujocoScene(server, self.model, num_envs=1)
-        self.scene.camera_tracking_enabled = False
         self.tcp_site = env.task.robot.tcp.full_identifier
+        self.server = server
+        model, data = self.model, self.data
+        mujoco.mj_kinematics(model, data)
+        _add_lights(server, model, data)
+        self.frames: dict[int, viser.FrameHandle] = {}
+        drawn = {"geom": (model.ngeom, model.geom_bodyid, model.geom_group, model.geom_rgba, model.geom_matid),
+                 "site": (model.nsite, model.site_bodyid, model.site_group, model.site_rgba, model.site_matid)}
+        for kind, (count, bodies, groups, rgbas, matids) in drawn.items():
+            for i in range(count):
+                group, alpha = int(groups[i]), _rgba(rgbas[i], int(matids[i]), model.mat_rgba)[3]
+                if group >= len(VISIBLE_GROUPS) or not VISIBLE_GROUPS[group] or alpha <= 0:
+                    continue
+                body = int(bodies[i])
+                if body not in self.frames:
+                    self.frames[body] = server.scene.add_frame(
+                        f"/mujoco/{_node(model.body(body).name, f'body{body}')}", show_axes=False,
+                        position=data.xpos[body], wxyz=data.xquat[body])
+                name = getattr(model, kind)(i).name
+                _add_shape(server, f"{self.frames[body].name}/{_node(name, f'{kind}{i}')}", model, kind, i)
+        # bodies welded to the world (table, bin, plate) keep the pose they were drawn at
+        self.moving = [b for b in self.frames if model.body_weldid[b] != 0 or model.body_mocapid[model.body_rootid[b]] >= 0]
 
     def set_qpos(self, qpos: np.ndarray) -> None:
         self.data.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, self.data)
-        self.scene.update_from_mjdata(self.data)
+        with self.server.atomic():
+            for body in self.moving:
+                self.frames[body].position = self.data.xpos[body]
+                self.frames[body].wxyz = self.data.xquat[body]
 
 
 def _server(host: str, port: int) -> viser.ViserServer:
