@@ -7,7 +7,9 @@ step drawn as a 3D path of the end effector. ``stop()`` frees the port. ``export
 self-contained HTML replay (viser's scene serializer) for notebooks.
 
 Episodes replay exactly: each file stores the physics state (``qpos``) of every step, which is set
-and pushed through MuJoCo's kinematics; nothing is re-simulated.
+and pushed through MuJoCo's kinematics; nothing is re-simulated. The bin and the plate are not in
+``qpos``: the task places them per layout seed through the model's body poses, so the viewer takes
+those from the task's environment reset at the file's ``seed`` (``layout_body_poses``).
 
 The scene follows MuJoCo's renderer, so it looks like the camera images (mjviser's own scene
 does not: its meshes get glTF's default metallic material with colours read as linear, under
@@ -29,6 +31,7 @@ viser's environment map and shadow-casting default lights):
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections.abc import Sequence
@@ -126,14 +129,31 @@ def _add_lights(server: viser.ViserServer, model: mujoco.MjModel, data: mujoco.M
                                         penumbra=1.0, decay=0.0, direction=direction, position=pos)
 
 
-class _Scene:
-    """One task's MuJoCo model in a viser server, set from stored qpos."""
+@functools.lru_cache(maxsize=64)
+def layout_body_poses(task: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The model's ``body_pos`` and ``body_quat`` (read-only) at layout ``seed`` of ``task``, as the
+    episode recorded at that seed had them (the environment seeded and reset, as collection and
+    evaluation do)."""
+    env = make(task, seed=seed)
+    env.random_state.seed(seed)
+    env.reset()
+    model = env.physics.model.ptr
+    poses = model.body_pos.copy(), model.body_quat.copy()
+    for array in poses:
+        array.flags.writeable = False
+    return poses
 
-    def __init__(self, server: viser.ViserServer, task: str) -> None:
-        env = make(task, seed=0)
+
+class _Scene:
+    """One task's MuJoCo model in a viser server, set from a layout seed and stored qpos."""
+
+    def __init__(self, server: viser.ViserServer, task: str, seed: int = 0) -> None:
+        env = make(task)                           # the model; its body poses are the layout's, below
         env.reset()
+        self.task, self.seed = task, int(seed)
         self.physics = env.physics
         self.model, self.data = env.physics.model.ptr, env.physics.data.ptr
+        self.model.body_pos[:], self.model.body_quat[:] = layout_body_poses(task, self.seed)
         self.tcp_site = env.task.robot.tcp.full_identifier
         self.server = server
         model, data = self.model, self.data
@@ -154,14 +174,26 @@ class _Scene:
                         position=data.xpos[body], wxyz=data.xquat[body])
                 name = getattr(model, kind)(i).name
                 _add_shape(server, f"{self.frames[body].name}/{_node(name, f'{kind}{i}')}", model, kind, i)
-        # bodies welded to the world (table, bin, plate) keep the pose they were drawn at
+        # bodies welded to the world (table, bin, plate) move only with the layout (set_layout)
         self.moving = [b for b in self.frames if model.body_weldid[b] != 0 or model.body_mocapid[model.body_rootid[b]] >= 0]
+
+    def set_layout(self, seed: int) -> None:
+        """Place every body as layout ``seed`` of the task has it (then set qpos for the rest)."""
+        if int(seed) == self.seed:
+            return
+        self.seed = int(seed)
+        self.model.body_pos[:], self.model.body_quat[:] = layout_body_poses(self.task, self.seed)
+        mujoco.mj_kinematics(self.model, self.data)
+        self._update(self.frames)
 
     def set_qpos(self, qpos: np.ndarray) -> None:
         self.data.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, self.data)
+        self._update(self.moving)
+
+    def _update(self, bodies: Sequence[int] | dict[int, viser.FrameHandle]) -> None:
         with self.server.atomic():
-            for body in self.moving:
+            for body in bodies:
                 self.frames[body].position = self.data.xpos[body]
                 self.frames[body].wxyz = self.data.xquat[body]
 
@@ -228,19 +260,23 @@ class RolloutViewer:
         """Where to open the viewer."""
         return f"http://{self.server.get_host()}:{self.server.get_port()}"
 
-    def _scene(self, task: str) -> _Scene:
+    def _scene(self, task: str, seed: int | None = None) -> _Scene:
+        """The scene of ``task``, at layout ``seed`` if given."""
         if task not in self._scenes:
             if self._scenes:                       # another task's model: clear the 3D scene first
                 self.server.scene.reset()
-            self._scenes = {task: _Scene(self.server, task)}
-        return self._scenes[task]
+            self._scenes = {task: _Scene(self.server, task, 0 if seed is None else seed)}
+        scene = self._scenes[task]
+        if seed is not None:
+            scene.set_layout(seed)
+        return scene
 
     def select(self, index: int) -> None:
         """Show episode ``index`` from its first step."""
         with self._lock:
             self.current = index
             ep = self.episodes[index]
-            self._scene(str(ep["task"]))
+            self._scene(str(ep["task"]), int(ep["seed"]))
             self.info.content = (f"**{ep['instruction']}**  \n{ep['task']} · seed {int(ep['seed'])} · "
                                  f"{'success' if bool(ep['success']) else 'failure'} · {len(ep['actions'])} steps")
             self.slider.max = len(ep["actions"]) - 1
@@ -295,7 +331,7 @@ def export_html(episode: str | Path, out: str | Path, stride: int = 2, fps: floa
     ep = load_episode(episode)
     server = _server("127.0.0.1", 8099)
     try:
-        scene = _Scene(server, str(ep["task"]))
+        scene = _Scene(server, str(ep["task"]), int(ep["seed"]))
         scene.set_qpos(ep["qpos"][0])
         serializer = server.get_scene_serializer()
         for k, points in enumerate(paths):
