@@ -2,7 +2,8 @@
 #   make course   set up .venv (CPU torch pinned, the package editable) and open JupyterLab
 #   make test     set up the same way, lint (ruff), then run the unit tests and every notebook (fast mode)
 # Other targets: setup (only install), lint (only ruff), notebooks (sync each notebook with its text
-# form in notebooks/text/), html (executed HTML copies in build/html), clean.
+# form in notebooks/text/), html (executed HTML copies in build/html), book (the course as a static
+# site in build/book), clean.
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -27,7 +28,7 @@ LINT_PATHS := tsmask_lite tests notebooks
 # Extra JupyterLab arguments for `make course`, e.g. JUPYTER_ARGS=--ip=0.0.0.0 in a container.
 JUPYTER_ARGS ?=
 
-.PHONY: setup course lint test notebooks html clean
+.PHONY: setup course lint test notebooks html book clean
 
 setup: $(VENV)/.installed
 
@@ -37,7 +38,7 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install $(TORCH_PIP_ARGS) torch==$(TORCH_VERSION)
-	$(BIN)/python -m pip install -e '.[course,dev,hf]'
+	$(BIN)/python -m pip install -e '.[course,dev,hf,book]'
 	touch $@
 
 # JupyterLab on notebooks/, through a launcher that works as root (containers, WSL), without a
@@ -59,6 +60,16 @@ notebooks: setup
 
 html: setup
 	$(BIN)/jupyter nbconvert --to html --execute --output-dir build/html notebooks/*.ipynb
+
+# The course as a book: Sphinx + myst-nb execute every notebook afresh (-E: nothing served stale) and
+# write a static site with a contents sidebar, previous/next links, MathJax shipped inside the site,
+# the figures and the 3D replays; open $(BOOK_DIR)/index.html. `TSMASK_FAST=1 make book` builds it
+# in fast mode; BOOK_OPTS="-W --keep-going" turns warnings into errors (tests/test_book.py does).
+# The configuration is book/conf.py.
+BOOK_DIR ?= build/book
+BOOK_OPTS ?=
+book: setup
+	$(BIN)/python -m sphinx -E -b html -c book $(BOOK_OPTS) . $(BOOK_DIR)
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .hypothesis

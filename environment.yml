@@ -32,4 +32,8 @@ dependencies:
       - zstandard>=0.22
       - ruff>=0.17.5,<0.18
       - transformers>=4.40
+      - sphinx>=7.2
+      - myst-nb>=1.1
+      - sphinx-book-theme>=1.1
+      - sphinx-mathjax-offline>=0.0.2
       - -e .
