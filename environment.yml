@@ -30,6 +30,8 @@ dependencies:
       - packaging>=23.0
       - "tomli>=2.0; python_version < '3.11'"
       - zstandard>=0.22
+      - msgspec>=0.18
+      - websockets>=13
       - ruff>=0.17.5,<0.18
       - transformers>=4.40
       - sphinx>=7.2
