@@ -207,13 +207,14 @@ assert offline_mae["regression (L1)"] < offline_mae["TS-Mask"] and heads["regres
 # The chart plots each variant's error minus the reference's, seed by seed (one seed's runs share data order,
 # initial weights and held-out windows), with a 95% t-interval; one that excludes 0 is a resolved difference.
 #
-# **What it shows.** 1D masks are worse than 2D for every seed, but not resolved; 1D at a matched masked fraction
-# nearly closes the gap, which suggests that at this scale much of what 2D masks buy is masking more tokens per
-# step. The step unroll ($\lambda$ = 0.5 or 1) is resolved better than none, as in the paper, while 0.5 and 1 are
-# not told apart. Last-layer-only conditioning is resolved worse than the layer-aligned bridge, by very little.
+# **What it shows.** 1D masks are worse than 2D for every seed, not resolved; 1D at a matched masked fraction
+# nearly closes the gap: at this scale much of what 2D masks buy is masking more tokens per step. The step unroll ($\lambda$ = 0.5 or 1) is resolved better than none, as in the paper, while 0.5 and 1 are
+# not told apart. Last-layer-only conditioning is resolved worse, by very little; the paper's one-hot targets
+# are worse than neighbour-bin targets for every seed, not resolved.
 
 # %%
-ablations = {name: json.loads((RESULTS / f"ablation_{name}.json").read_text()) for name in ("masks", "unroll", "bridge")}
+ablations = {name: json.loads((RESULTS / f"ablation_{name}.json").read_text())
+             for name in ("masks", "unroll", "bridge", "targets")}
 labels, means, spans, points = [], [], [], []
 for name, table in ablations.items():
     print(f"{name}: {table['command']}")
@@ -230,7 +231,7 @@ for yi, seeds in zip(y, points):
     ax.plot(seeds, [yi] * len(seeds), "x", color=CYCLE[1], label="one seed" if yi == y[0] else None)
 ax.axvline(0, color="grey", lw=1)
 ax.set_yticks(y, labels, fontsize=8); ax.set_xlabel("difference in held-out action MAE (< 0: the variant is better)")
-ax.set_title("Tables III, IV and the bridge: paired differences over 3 seeds", fontsize=9); ax.legend(fontsize=7)
+ax.set_title("Tables III, IV, the bridge and the targets: paired differences over 3 seeds", fontsize=9); ax.legend(fontsize=7)
 plt.tight_layout()
 plt.show()
 for table in ablations.values():
