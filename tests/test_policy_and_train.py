@@ -360,3 +360,36 @@ def test_the_policy_samples_tokens_by_default_and_greedy_is_repeatable(trained):
     torch.testing.assert_close(policy.predict_tokens(batch, torch.Generator().manual_seed(0)), draws[0])
     torch.testing.assert_close(policy.predict_tokens(batch, torch.Generator().manual_seed(0), greedy=True),
                                policy.predict_tokens(batch, torch.Generator().manual_seed(1), greedy=True))
+
+
+def test_a_diverging_run_stops_before_writing_non_finite_weights(tmp_path):
+    from tsmask_lite.utils.checkpoint import load_checkpoint
+
+    config = tiny_config(tmp_path, lr=1e6, steps=30, warmup_steps=1, checkpoint_every=1, log_every=1)
+    with pytest.raises(FloatingPointError, match="training diverged at step"):
+        train(config, progress=False)
+    state = tmp_path / "state.safetensors"
+    assert state.exists(), "the steps before the divergence were saved"
+    tensors, meta = load_checkpoint(state)
+    assert meta["step"] < 30 and all(torch.isfinite(t).all() for t in tensors.values() if t.is_floating_point())
+    assert not (tmp_path / "policy.safetensors").exists()
+
+
+@pytest.mark.parametrize("field", ["lr", "grad_clip", "bin_sigma", "lam", "temperature"])
+def test_non_finite_numbers_in_the_recipe_are_refused(tmp_path, field):
+    with pytest.raises(ValueError, match=f"{field} must be a finite number"):
+        tiny_config(tmp_path, **{field: float("nan")}).validate()
+
+
+def test_a_finished_run_is_never_overwritten_without_its_state(tmp_path):
+    train(tiny_config(tmp_path, steps=2, checkpoint_every=2), progress=False)
+    finished = (tmp_path / "policy.safetensors").read_bytes()
+    (tmp_path / "state.safetensors").unlink()
+    with pytest.raises(ValueError, match="holds a finished run"):
+        train(tiny_config(tmp_path, steps=2, checkpoint_every=2, lr=5e-4), progress=False)
+    assert (tmp_path / "policy.safetensors").read_bytes() == finished
+    (tmp_path / "policy.safetensors").unlink()                 # config.json alone still names the run
+    with pytest.raises(ValueError, match=r"different config \(\['lr'\]\)"):
+        train(tiny_config(tmp_path, steps=2, checkpoint_every=2, lr=5e-4), progress=False)
+    train(tiny_config(tmp_path, steps=2, checkpoint_every=2), progress=False)     # the same config starts again
+    assert (tmp_path / "policy.safetensors").exists()

@@ -113,3 +113,38 @@ def test_atomic_path_keeps_the_old_file_when_the_write_fails(tmp_path):
     with atomic_path(target) as tmp:
         tmp.write_text("new")
     assert target.read_text() == "new" and oct(target.stat().st_mode & 0o777) == "0o644"
+
+
+def test_check_writable_names_the_path_before_any_work(tmp_path):
+    from tsmask_lite.utils.atomic import check_writable
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    with pytest.raises(ValueError, match="cannot write .*a_file/out.json"):
+        check_writable(blocker / "out.json")                     # a parent is a file
+    with pytest.raises(ValueError, match="output folder .* is a file"):
+        check_writable(blocker, folder=True)
+    with pytest.raises(ValueError, match="output file .* is a folder"):
+        check_writable(tmp_path)
+    assert check_writable(tmp_path / "new" / "deep" / "out.json").parent.is_dir()
+    assert not list((tmp_path / "new" / "deep").iterdir()), "the probe file is removed"
+
+
+@pytest.mark.parametrize("command", ["evaluate", "bench", "train", "ablations", "collect"])
+def test_commands_refuse_an_unwritable_output_before_the_work(tmp_path, command, capsys):
+    import importlib
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    bad = str(blocker / "out.json")
+    argv = {"evaluate": ["--checkpoint", "missing.safetensors", "--json", bad],
+            "bench": ["--checkpoint", "missing.safetensors", "--json", bad],
+            "train": ["--out", str(blocker / "run")],
+            "ablations": ["--table", "masks", "--json", bad],
+            "collect": ["--out", str(blocker / "demos"), "--episodes-per-task", "1"]}[command]
+    module = {"evaluate": "tsmask_lite.pipeline.evaluate", "bench": "tsmask_lite.experiments.bench",
+              "train": "tsmask_lite.pipeline.train", "ablations": "tsmask_lite.experiments.ablations",
+              "collect": "tsmask_lite.pipeline.collect"}[command]
+    with pytest.raises(SystemExit):
+        importlib.import_module(module).main(argv)
+    assert "cannot write" in capsys.readouterr().err

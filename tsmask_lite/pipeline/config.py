@@ -137,8 +137,15 @@ class TrainConfig:
         for name, value in counts.items():
             if value < 1:
                 raise ValueError(f"{name} must be at least 1, got {value}")
-        if self.loss.lam < 0 or self.optim.lr <= 0 or self.loss.bin_sigma < 0:
-            raise ValueError("need lam >= 0, lr > 0 and bin_sigma >= 0")
+        numbers = {"lam": self.loss.lam, "lr": self.optim.lr, "bin_sigma": self.loss.bin_sigma,
+                   "grad_clip": self.optim.grad_clip, "weight_decay": self.optim.weight_decay,
+                   "min_lr_ratio": self.optim.min_lr_ratio, "aux_weight": self.loss.aux_weight,
+                   "label_smoothing": self.loss.label_smoothing, "temperature": self.decoding.temperature}
+        for name, value in numbers.items():
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value}")
+        if self.loss.lam < 0 or self.optim.lr <= 0 or self.loss.bin_sigma < 0 or self.optim.grad_clip <= 0:
+            raise ValueError("need lam >= 0, lr > 0, bin_sigma >= 0 and grad_clip > 0")
         if not 1 <= self.decoding.execute <= self.model.T:
             raise ValueError(f"execute must lie in [1, T = {self.model.T}], got {self.decoding.execute}")
         if not self.decoding.temperature > 0:

@@ -46,7 +46,7 @@ from tsmask_lite.baselines import BaselineModel, HeadConfig
 from tsmask_lite.pipeline.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
 from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.pipeline.policy import CAMERAS, TSMaskPolicy, build_model
-from tsmask_lite.utils.atomic import atomic_path, write_json_atomic
+from tsmask_lite.utils.atomic import atomic_path, check_writable, write_json_atomic
 from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.utils.runtime import code_version
 from tsmask_lite.vlm import LiteVLM, VLMConfig
@@ -196,6 +196,22 @@ def _restore(path: Path, policy: TSMaskPolicy, optimizer: torch.optim.Optimizer,
     return meta
 
 
+def _refuse_to_overwrite(out: Path, config: TrainConfig) -> None:
+    """Without a training state to resume, ``out`` may hold no finished run and no other run's config."""
+    if (out / "policy.safetensors").exists():
+        raise ValueError(f"{out} holds a finished run (policy.safetensors) and no state.safetensors to resume from; "
+                         "it is not overwritten: use another --out, or delete the folder to train again")
+    saved = out / "config.json"
+    if saved.exists():
+        try:
+            differ = _changed_fields(json.loads(saved.read_text()), config)
+        except (json.JSONDecodeError, TypeError, ValueError) as exc:
+            raise ValueError(f"{saved} is not a readable training config ({exc}); use another --out") from exc
+        if differ:
+            raise ValueError(f"{out} holds a run with a different config ({sorted(differ)}); "
+                             "use another --out or delete it to start afresh")
+
+
 def _write_log(path: Path, rows: list[dict]) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -324,7 +340,12 @@ def _training_step(run: _Run) -> dict[str, float]:
     losses = run.runner({k: v.to(run.device) for k, v in batch.items()}, run.local)
     run.optimizer.zero_grad(set_to_none=True)
     losses["loss"].backward()
-    torch.nn.utils.clip_grad_norm_(run.policy.model.parameters(), config.optim.grad_clip)
+    grad_norm = torch.nn.utils.clip_grad_norm_(run.policy.model.parameters(), config.optim.grad_clip)
+    if not (torch.isfinite(losses["loss"]) and torch.isfinite(grad_norm)):
+        raise FloatingPointError(
+            f"training diverged at step {run.step + 1}: loss {losses['loss'].item():.4g}, gradient norm "
+            f"{grad_norm.item():.4g} (lr {lr:.3g}); nothing was updated or written, the last saved state is kept. "
+            "Start again with a lower --lr (or a smaller --grad-clip) and a new --out")
     run.optimizer.step()
     run.step += 1
     return {"lr": lr, **{k: v.item() for k, v in losses.items() if k.endswith("loss")}}
@@ -375,6 +396,8 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
     version = code_version()                  # the code that starts the run (later commits may land before it ends)
     run = _set_up(config)
     state_path, log_path = out / "state.safetensors", out / "log.jsonl"
+    if not state_path.exists():
+        _refuse_to_overwrite(out, config)
     if state_path.exists():
         meta = _restore(state_path, run.policy, run.optimizer, run.generator, config)
         run.step, run.elapsed = meta["step"], meta["elapsed_s"]
@@ -446,6 +469,7 @@ def parse_config(argv: list[str] | None = None) -> TrainConfig:
     config = TrainConfig.from_dict(values)
     try:
         config.validate()
+        check_writable(config.out, folder=True)
     except ValueError as exc:
         parser.error(str(exc))
     return config
@@ -455,7 +479,10 @@ def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
     config = parse_config(argv)
     command = "python -m tsmask_lite.train " + " ".join(sys.argv[1:] if argv is None else argv)
-    policy = train(config, command=command)
+    try:
+        policy = train(config, command=command)
+    except FloatingPointError as exc:
+        sys.exit(f"error: {exc}")
     if int(os.environ.get("RANK", "0")) == 0:
         print(f"policy written to {Path(config.out) / 'policy.safetensors'} "
               f"({policy.model.parameter_counts()['total']:,} parameters)")

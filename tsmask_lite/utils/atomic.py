@@ -32,6 +32,26 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
             os.remove(tmp)
 
 
+def check_writable(path: str | Path, folder: bool = False) -> Path:
+    """Fail now, not after the work, if ``path`` cannot be written: a parent that is a file, a file
+    where a folder is wanted (or the reverse), or no permission. Creates the missing parent folders
+    (and ``path`` itself when ``folder``); raises ``ValueError`` naming the path and the problem."""
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        raise ValueError(f"output folder {path} is a file")
+    if not folder and path.is_dir():
+        raise ValueError(f"output file {path} is a folder")
+    target = path if folder else path.parent
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=target, prefix=".write-check.")
+        os.close(fd)
+        os.remove(probe)
+    except OSError as exc:
+        raise ValueError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    return path
+
+
 def write_json_atomic(path: str | Path, data: Any) -> Path:
     """Write ``data`` as indented JSON to ``path`` atomically."""
     with atomic_path(path) as tmp:
