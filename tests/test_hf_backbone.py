@@ -1,5 +1,6 @@
 """The Hugging Face causal-LM backbone, on a tiny randomly initialised Qwen2 (nothing downloaded)."""
 
+import pytest
 import torch
 
 from helpers import INSTRUCTIONS
@@ -53,3 +54,14 @@ def test_action_queries_see_the_instruction_through_the_causal_lm():
         a, b = backbone(obs).hidden_states[-1], backbone(other).hidden_states[-1]
     aq = backbone.aq_index
     assert not torch.allclose(a[0, aq], b[0, aq]), "the last tokens (AQ) change with the instruction"
+
+
+def test_from_pretrained_reads_safetensors_and_never_pickled_weights(tmp_path):
+    tiny_qwen2().save_pretrained(tmp_path / "safe", safe_serialization=True)
+    backbone = HFCausalLMBackbone.from_pretrained(str(tmp_path / "safe"))
+    assert isinstance(backbone, HFCausalLMBackbone)
+    model = tiny_qwen2()
+    model.config.save_pretrained(tmp_path / "pickled")
+    torch.save(model.state_dict(), tmp_path / "pickled" / "pytorch_model.bin")     # pickled weights only
+    with pytest.raises(OSError):
+        HFCausalLMBackbone.from_pretrained(str(tmp_path / "pickled"))

@@ -45,10 +45,12 @@ class HFCausalLMBackbone(nn.Module):
 
     @classmethod
     def from_pretrained(cls, name: str, **kwargs) -> HFCausalLMBackbone:
-        """Load ``name`` (for example ``"Qwen/Qwen2.5-0.5B"``) with ``transformers`` and wrap it."""
+        """Load ``name`` (for example ``"Qwen/Qwen2.5-0.5B"``) with ``transformers`` and wrap it; only
+        safetensors weights are read, never pickled ``.bin`` files."""
         from transformers import AutoModelForCausalLM
 
-        return cls(AutoModelForCausalLM.from_pretrained(name, torch_dtype=torch.float32), **kwargs)
+        return cls(AutoModelForCausalLM.from_pretrained(name, torch_dtype=torch.float32, use_safetensors=True),
+                   **kwargs)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> BackboneOutput:
         """Same batch keys as ``LiteVLM``; returns every LM layer's states."""
