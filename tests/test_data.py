@@ -44,6 +44,13 @@ def test_collect_resumes_without_redoing_work(dataset_dir):
     assert episode_path(dataset_dir, TASK, 1).exists()
 
 
+def test_collect_removes_the_half_written_files_a_killed_run_left(dataset_dir):
+    leftover = episode_path(dataset_dir, TASK, 1).with_name("x__0001.npz.abc123.tmp.npz")   # as atomic_path names them
+    leftover.write_bytes(b"half an episode")
+    collect(dataset_dir, [TASK], episodes=2, seed=0, noise=0.3)
+    assert not leftover.exists() and not list(dataset_dir.rglob("*.tmp.npz"))
+
+
 def test_same_seed_same_data(dataset_dir, tmp_path):
     collect(tmp_path, [TASK], episodes=1, seed=0, noise=0.3)
     a, b = load_episode(episode_path(dataset_dir, TASK, 0)), load_episode(episode_path(tmp_path, TASK, 0))

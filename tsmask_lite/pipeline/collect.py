@@ -111,12 +111,15 @@ def _collect_job(job: tuple) -> str:
 
 def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int = 64,
             workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
-    """Record ``episodes`` demonstrations per task into ``out`` (resuming), then write the manifest."""
+    """Record ``episodes`` demonstrations per task into ``out`` (resuming; the ``*.tmp.npz`` files a
+    killed run left are removed first), then write the manifest."""
     import numpy as np
 
     from tsmask_lite.pipeline.data import SCHEMA_VERSION, load_episode
     from tsmask_lite.tokenizer import ActionNormalizer
 
+    for leftover in Path(out).rglob("*.tmp.npz"):      # half-written episodes of a killed run: never loaded
+        leftover.unlink()
     jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps)
             for i, t in enumerate(tasks) for k in range(episodes)]
     todo = [j for j in jobs if not episode_path(out, j[0], j[1]).exists()]
