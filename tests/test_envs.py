@@ -113,3 +113,16 @@ def test_camera_observations_equal_a_fresh_render_every_step():
     env.reset()                                  # a new episode binds a new camera to the same scene
     np.testing.assert_array_equal(env.step(np.zeros(4)).observation["front"],
                                   env.physics.render(48, 48, camera_id="front"))
+
+
+@pytest.mark.parametrize("seed", [-1, 2**32, 1.5, "3"])
+def test_make_refuses_seeds_numpy_cannot_take_and_says_the_range(seed):
+    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*32\)"):
+        make("object/red_cube_in_bin", seed=seed)
+
+
+def test_make_takes_numpy_integers_and_refuses_a_zero_image_size():
+    env = make("object/red_cube_in_bin", seed=np.int64(3), image_size=np.int64(32))
+    assert env.reset().observation["front"].shape == (32, 32, 3)
+    with pytest.raises(ValueError, match="image_size must be an integer of at least 8"):
+        make("object/red_cube_in_bin", seed=0, image_size=0)

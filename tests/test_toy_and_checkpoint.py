@@ -148,3 +148,23 @@ def test_commands_refuse_an_unwritable_output_before_the_work(tmp_path, command,
     with pytest.raises(SystemExit):
         importlib.import_module(module).main(argv)
     assert "cannot write" in capsys.readouterr().err
+
+
+def test_a_checkpoint_path_that_is_a_folder_names_the_file_to_give(tmp_path):
+    from tsmask_lite.utils.checkpoint import load_checkpoint
+
+    with pytest.raises(FileNotFoundError, match="is a folder; give the .safetensors file in it"):
+        load_checkpoint(tmp_path)
+
+
+@pytest.mark.parametrize("module, argv", [
+    ("tsmask_lite.pipeline.evaluate", ["--checkpoint", "x.safetensors", "--workers", "0"]),
+    ("tsmask_lite.pipeline.evaluate", ["--checkpoint", "x.safetensors", "--parallel", "0"]),
+    ("tsmask_lite.pipeline.collect", ["--out", "unused", "--workers", "0"]),
+])
+def test_zero_workers_or_parallel_environments_are_refused_by_name(module, argv, capsys):
+    import importlib
+
+    with pytest.raises(SystemExit):
+        importlib.import_module(module).main(argv)
+    assert "must be at least 1, got 0" in capsys.readouterr().err

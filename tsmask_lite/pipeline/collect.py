@@ -170,8 +170,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", type=Path, default=None,
                         help="recipe JSON (e.g. configs/policy.json): its 'collect' section sets the defaults")
     args = parse_with_recipe(parser, argv, "collect")
-    if args.episodes_per_task < 1:
-        parser.error("--episodes-per-task must be positive")
+    for flag in ("episodes_per_task", "workers"):
+        if getattr(args, flag) < 1:
+            parser.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}")
     if not args.expert_check and args.out is None:
         parser.error("give --out DIR to collect demonstrations, or --expert-check")
     try:                                     # outputs checked before any episode runs

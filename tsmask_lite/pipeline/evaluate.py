@@ -338,8 +338,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--temperature", type=float, default=None,
                         help="softmax temperature of sampled tokens (default: the checkpoint's)")
     args = parser.parse_args(argv)
-    if args.episodes_per_task < 1:
-        parser.error("--episodes-per-task must be positive")
+    for flag in ("episodes_per_task", "parallel", "workers"):
+        if getattr(args, flag) < 1:
+            parser.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}")
     if args.temperature is not None and not (args.temperature > 0 and math.isfinite(args.temperature)):
         parser.error(f"--temperature must be a positive number, got {args.temperature}")
     try:                                     # every output is checked before the episodes run

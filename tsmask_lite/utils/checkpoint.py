@@ -34,6 +34,9 @@ def save_checkpoint(path: str | Path, state_dict: dict[str, torch.Tensor], metad
 def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Read (state_dict, metadata); a missing, truncated or foreign file is an error naming it."""
     path = Path(path)
+    if path.is_dir():
+        raise FileNotFoundError(f"checkpoint {path} is a folder; give the .safetensors file in it "
+                                f"(for a training run: {path / 'policy.safetensors'})")
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     try:
