@@ -393,3 +393,11 @@ def test_a_finished_run_is_never_overwritten_without_its_state(tmp_path):
         train(tiny_config(tmp_path, steps=2, checkpoint_every=2, lr=5e-4), progress=False)
     train(tiny_config(tmp_path, steps=2, checkpoint_every=2), progress=False)     # the same config starts again
     assert (tmp_path / "policy.safetensors").exists()
+
+
+@pytest.mark.parametrize("field, value, message", [("val_windows", 0, "val_windows must be at least 1"),
+                                                   ("augment_shift", -1, "augment_shift must be at least 0"),
+                                                   ("val_episodes_per_task", -1, "val_episodes_per_task must be at least 0")])
+def test_bad_data_settings_are_refused_before_training(tmp_path, field, value, message):
+    with pytest.raises(ValueError, match=message):
+        tiny_config(tmp_path, **{field: value}).validate()

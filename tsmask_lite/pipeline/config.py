@@ -133,10 +133,14 @@ class TrainConfig:
             raise ValueError(f"mask_scheme must be 2d, 1d or 1d_matched, got {self.loss.mask_scheme!r}")
         counts = {"steps": self.optim.steps, "batch_size": self.optim.batch_size, "log_every": self.log_every,
                   "checkpoint_every": self.checkpoint_every, "eval_every": self.eval_every,
-                  "num_iters": self.decoding.num_iters}
+                  "num_iters": self.decoding.num_iters, "val_windows": self.data.val_windows}
         for name, value in counts.items():
             if value < 1:
                 raise ValueError(f"{name} must be at least 1, got {value}")
+        for name, value in (("augment_shift", self.data.augment_shift),
+                            ("val_episodes_per_task", self.data.val_episodes_per_task)):
+            if value < 0:
+                raise ValueError(f"{name} must be at least 0, got {value}")
         numbers = {"lam": self.loss.lam, "lr": self.optim.lr, "bin_sigma": self.loss.bin_sigma,
                    "grad_clip": self.optim.grad_clip, "weight_decay": self.optim.weight_decay,
                    "min_lr_ratio": self.optim.min_lr_ratio, "aux_weight": self.loss.aux_weight,
