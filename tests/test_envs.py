@@ -45,6 +45,8 @@ def test_observations_actions_and_determinism():
         env.step(np.array([0.0, np.nan, 0.0, 0.0]))
     with pytest.raises(ValueError, match=r"shape \(4,\)"):
         env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="action must hold real numbers, got dtype complex128"):
+        env.step(np.array([0.0, 1j, 0.0, 0.0]))
 
 
 def test_not_solved_at_start_and_image_size():

@@ -162,7 +162,10 @@ class PickPlaceTask(composer.Task):
 
     def before_step(self, physics, action: np.ndarray, random_state) -> None:
         """Move the end-effector target by the clipped deltas; switch suction on when action[3] > 0."""
-        action = np.asarray(action, dtype=np.float64)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "biuf":          # complex or object values would be cast silently
+            raise ValueError(f"action must hold real numbers, got dtype {raw.dtype}: {raw}")
+        action = raw.astype(np.float64)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
         if not np.isfinite(action).all():
