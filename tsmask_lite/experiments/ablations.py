@@ -26,7 +26,7 @@ import numpy as np
 
 from tsmask_lite.pipeline.config import DataConfig, OptimConfig, TrainConfig, train_config_from_file
 from tsmask_lite.pipeline.train import split_datasets, train, validation_metrics
-from tsmask_lite.utils.atomic import check_writable, write_json_atomic
+from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 
 # table -> variant -> TrainConfig overrides (by flag name)
 TABLES = {
@@ -121,11 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--json", type=Path, required=True)
     args = parser.parse_args(argv)
-    try:                                     # outputs checked before any variant trains
-        check_writable(args.json)
-        check_writable(args.runs, folder=True)
-    except ValueError as exc:
-        parser.error(str(exc))
+    require_writable(parser, [args.json], [args.runs])                      # before any variant trains
     if args.episodes_per_task:
         from tsmask_lite.utils.runtime import configure_rendering
         configure_rendering()

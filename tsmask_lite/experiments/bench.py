@@ -35,7 +35,7 @@ import torch
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.experiments.timing import host_reference_work, interleaved_median_ms, median_ms
 from tsmask_lite.pipeline.policy import TSMaskPolicy
-from tsmask_lite.utils.atomic import check_writable, write_json_atomic
+from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 
 CONTROL_TIMESTEP = 0.05          # seconds per action (tsmask_lite.envs.tasks.CONTROL_TIMESTEP)
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
@@ -125,11 +125,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be positive")
-    if args.json:
-        try:
-            check_writable(args.json)
-        except ValueError as exc:
-            parser.error(str(exc))
+    require_writable(parser, [args.json])
     policy, _ = TSMaskPolicy.load(args.checkpoint)
     result = run_bench(policy, args.repeats)
     result["checkpoint"] = os.path.relpath(args.checkpoint)        # no machine-specific prefix in the JSON

@@ -23,7 +23,7 @@ from tsmask_lite.pipeline.config import DataConfig, TrainConfig
 from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.pipeline.train import split_datasets, validation_metrics
-from tsmask_lite.utils.atomic import check_writable, write_json_atomic
+from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 
 
 def median_action_error(train_set: DemonstrationDataset, val_set: DemonstrationDataset, windows: int,
@@ -47,11 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--windows", type=int, default=DataConfig.val_windows)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
-    if args.json:
-        try:
-            check_writable(args.json)
-        except ValueError as exc:
-            parser.error(str(exc))
+    require_writable(parser, [args.json])
     try:
         train_set, val_set = split_datasets(TrainConfig().override(data=args.data))
     except ValueError as exc:

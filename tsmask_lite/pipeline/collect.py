@@ -24,7 +24,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from tsmask_lite.utils.atomic import check_writable, save_npz_atomic, write_json_atomic
+from tsmask_lite.utils.atomic import require_writable, save_npz_atomic, write_json_atomic
 from tsmask_lite.utils.recipe import parse_with_recipe
 from tsmask_lite.utils.runtime import configure_rendering
 
@@ -175,13 +175,7 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}")
     if not args.expert_check and args.out is None:
         parser.error("give --out DIR to collect demonstrations, or --expert-check")
-    try:                                     # outputs checked before any episode runs
-        if args.json:
-            check_writable(args.json)
-        if args.out is not None and not args.expert_check:
-            check_writable(args.out, folder=True)
-    except ValueError as exc:
-        parser.error(str(exc))
+    require_writable(parser, [args.json], [None if args.expert_check else args.out])   # before any episode runs
     configure_rendering()
     from tsmask_lite.envs import list_tasks
     tasks = args.tasks or list_tasks()

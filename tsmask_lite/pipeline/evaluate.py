@@ -26,7 +26,7 @@ from tsmask_lite.envs import SUITES, list_tasks, make
 from tsmask_lite.envs.tasks import MAX_STEP
 from tsmask_lite.pipeline.collect import episode_seed
 from tsmask_lite.pipeline.policy import ChunkController, TSMaskPolicy
-from tsmask_lite.utils.atomic import atomic_path, check_writable, save_npz_atomic, write_json_atomic
+from tsmask_lite.utils.atomic import atomic_path, require_writable, save_npz_atomic, write_json_atomic
 from tsmask_lite.utils.runtime import configure_rendering
 
 EVALUATION_SEED_OFFSET = 10_000_000     # demonstrations use episode_seed(...) < 2 * 10**6 for seeds < 10**6
@@ -343,12 +343,7 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}")
     if args.temperature is not None and not (args.temperature > 0 and math.isfinite(args.temperature)):
         parser.error(f"--temperature must be a positive number, got {args.temperature}")
-    try:                                     # every output is checked before the episodes run
-        for path, folder in ((args.json, False), (args.rollouts, True), (args.videos, True)):
-            if path is not None:
-                check_writable(path, folder)
-    except ValueError as exc:
-        parser.error(str(exc))
+    require_writable(parser, [args.json], [args.rollouts, args.videos])      # before the episodes run
     configure_rendering()
     tasks = args.tasks or [t for s in (args.suites or SUITES) for t in list_tasks(s)]
     decoding = {k: v for k, v in (("num_iters", args.num_iters), ("execute", args.execute),

@@ -46,7 +46,7 @@ from tsmask_lite.baselines import BaselineModel, HeadConfig
 from tsmask_lite.pipeline.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
 from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.pipeline.policy import CAMERAS, TSMaskPolicy, build_model
-from tsmask_lite.utils.atomic import atomic_path, check_writable, write_json_atomic
+from tsmask_lite.utils.atomic import atomic_path, require_writable, write_json_atomic
 from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.utils.runtime import code_version
 from tsmask_lite.vlm import LiteVLM, VLMConfig
@@ -469,9 +469,9 @@ def parse_config(argv: list[str] | None = None) -> TrainConfig:
     config = TrainConfig.from_dict(values)
     try:
         config.validate()
-        check_writable(config.out, folder=True)
     except ValueError as exc:
         parser.error(str(exc))
+    require_writable(parser, folders=[config.out])
     return config
 
 

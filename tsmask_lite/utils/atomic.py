@@ -6,10 +6,11 @@ episode, manifest or HTML page behind: the target either keeps its old content o
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,18 @@ def check_writable(path: str | Path, folder: bool = False) -> Path:
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror or exc}") from exc
     return path
+
+
+def require_writable(parser: argparse.ArgumentParser, files: Iterable[str | Path | None] = (),
+                     folders: Iterable[str | Path | None] = ()) -> None:
+    """``check_writable`` for a command's outputs before its work (``None`` entries are skipped); a
+    problem ends the command through ``parser.error`` with the path named."""
+    try:
+        for path, folder in [(f, False) for f in files] + [(f, True) for f in folders]:
+            if path is not None:
+                check_writable(path, folder)
+    except ValueError as exc:
+        parser.error(str(exc))
 
 
 def write_json_atomic(path: str | Path, data: Any) -> Path:
