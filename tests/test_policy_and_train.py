@@ -2,6 +2,7 @@
 config, schedule, augmentation and resume-without-loss."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -186,6 +187,45 @@ def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
         "2d_lam0.5_aligned_sigma1.5_seed0", "2d_lam0_aligned_sigma1.5_seed0", "2d_lam1_aligned_sigma1.5_seed0"]
     again = run_table("masks", base, seeds=[0], runs=tmp_path / "runs")     # its 2D run is reused, not retrained
     assert again["runs"]["2d"] == results["runs"]["lambda_0.5"]
+
+
+def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pairs_by_seed(tmp_path, monkeypatch):
+    import tsmask_lite.pipeline.evaluate as evaluate_module
+    from tsmask_lite.envs import list_tasks
+    from tsmask_lite.experiments.ablations import closed_loop_tables
+
+    calls = []
+
+    def fake_evaluate(checkpoint, tasks, episodes, seed=0, **_):
+        calls.append((Path(checkpoint).parent.name, tuple(tasks), episodes, seed))
+        # a rate that differs by run, so the pairing has something to subtract
+        rate = 0.5 + 0.1 * ("lam0_" in str(checkpoint)) + 0.05 * int(Path(checkpoint).parent.name[-1])
+        return {"tasks": {t: rate for t in tasks}}
+
+    monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
+    settings = {"eval_seed": 2000, "long_episodes": 3, "episodes": 2}
+    snapshots = []
+    results = closed_loop_tables(["unroll"], base, [0, 1], tmp_path / "runs", settings,
+                                 on_run=lambda r: snapshots.append({k: list(v["seeds"]) for k, v in r["variants"].items()}))
+    # every run evaluated twice (long tasks at 3 episodes, the others at 2), always at the same layouts
+    assert len(calls) == 2 * 3 * 2 and {c[3] for c in calls} == {2000}
+    assert {c[1]: c[2] for c in calls} == {tuple(list_tasks("long")): 3,
+                                           tuple(t for t in list_tasks() if not t.startswith("long/")): 2}
+    # seeds are taken in turn, so a sweep killed after seed 0 holds a complete paired set
+    assert snapshots[2] == {"lambda_0": [0], "lambda_0.5": [0], "lambda_1": [0]}
+    paired = results["paired"]["lambda_0-lambda_0.5"]
+    assert paired["seeds"] == [0, 1] and paired["average_success"]["differences"] == pytest.approx([0.1, 0.1])
+    assert paired["mean"] == pytest.approx(0.1) and set(results["paired"]) == {"lambda_0-lambda_0.5", "lambda_1-lambda_0.5"}
+    assert results["variants"]["lambda_1"]["average_success"] == pytest.approx([0.5, 0.55])
+    # a second sweep (another table sharing the lambda 0.5 run) reuses the kept evaluations
+    calls.clear()
+    again = closed_loop_tables(["unroll"], base, [0, 1], tmp_path / "runs", settings)
+    assert calls == [] and again["paired"] == results["paired"]
+    closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", {**settings, "eval_seed": 7})
+    assert {c[3] for c in calls} == {7} and len(calls) == 3 * 2        # other layouts: evaluated afresh
+    with pytest.raises(ValueError, match="unknown table"):
+        closed_loop_tables(["nope"], base, [0], tmp_path / "runs", settings)
 
 
 def test_tasks_field_restricts_training_to_those_tasks(tmp_path):

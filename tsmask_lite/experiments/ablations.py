@@ -13,11 +13,19 @@ demonstration episodes (greedy ReMask: action MAE, exact tokens, tokens within 2
 variant, the mean and a 95% t-interval over seeds, and (``paired``) each variant's per-seed difference
 from the table's first variant with its 95% t-interval: runs with one seed share their data order,
 initial weights and held-out windows, so the paired difference is the sharper comparison.
+
+``--metric success`` scores the paper's way instead (Tables III and IV report success rates): each
+variant of ``--table masks unroll bridge`` is trained for every seed, then evaluated in the environment
+on ``--long-episodes`` layouts of each long task and ``--episodes`` of every other task, the same
+layouts (``--eval-seed``) for every variant and seed. Seeds are taken in turn (every variant of seed 0,
+then of seed 1, ...) and the JSON is rewritten after each run, so an interrupted sweep keeps complete
+paired sets; a run's evaluation is kept in its folder and not repeated.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -35,6 +43,8 @@ TABLES = {
     "bridge": {"layer_aligned": {"layer_aligned": True}, "last_layer": {"layer_aligned": False}},
     "targets": {"neighbour_bins": {"bin_sigma": 1.5}, "one_hot": {"bin_sigma": 0.0}},
 }
+# the reference variant of each table (the paper's method): closed-loop differences are taken from it
+REFERENCE = {"masks": "2d", "unroll": "lambda_0.5", "bridge": "layer_aligned", "targets": "neighbour_bins"}
 # two-sided 97.5% Student t quantiles by degrees of freedom (1..10)
 _T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228]
 
@@ -105,11 +115,104 @@ def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episo
     return results
 
 
+def closed_loop_evaluation(checkpoint: Path, eval_seed: int, long_episodes: int, episodes: int,
+                           workers: int = 1) -> dict:
+    """Success of one checkpoint on ``long_episodes`` layouts of each long task and ``episodes`` of
+    every other task (layouts of ``evaluate --seed eval_seed``): the average over the twelve task
+    rates, the per-suite rates and the failed layout seeds (for pairing)."""
+    from tsmask_lite.envs import SUITES, list_tasks
+    from tsmask_lite.pipeline.evaluate import evaluate
+
+    rows = {}
+    for count, suites in ((long_episodes, ["long"]), (episodes, [s for s in SUITES if s != "long"])):
+        tasks = [t for s in suites for t in list_tasks(s)]
+        rows.update(evaluate(checkpoint, tasks, count, seed=eval_seed, workers=workers, parallel=10,
+                             progress=False)["tasks"])
+    suites = {s: float(np.mean([rows[t] for t in list_tasks(s)])) for s in SUITES}
+    return {"average_success": float(np.mean(list(rows.values()))), "long_success": suites["long"],
+            "suites": suites, "tasks": rows}
+
+
+def _closed_loop_row(config: TrainConfig, eval_settings: dict, workers: int) -> dict:
+    """Train ``config`` (resuming its run) and evaluate it, reusing an evaluation kept in its folder."""
+    out = Path(config.out)
+    kept = out / "closed_loop_eval.json"
+    if kept.exists():
+        record = json.loads(kept.read_text())
+        if record.get("settings") == eval_settings:
+            return record["result"]
+    train(config, progress=False, command=f"ablations --metric success {out.name}")
+    result = closed_loop_evaluation(out / "policy.safetensors", workers=workers, **eval_settings)
+    write_json_atomic(kept, {"settings": eval_settings, "result": result})
+    return result
+
+
+def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], runs: Path, eval_settings: dict,
+                       workers: int = 1, on_run=None) -> dict:
+    """Every variant of ``tables`` trained for every seed and evaluated by success (``closed_loop_evaluation``);
+    a run shared by two tables (Table III's 2D, Table IV's lambda 0.5, the layer-aligned bridge) is
+    trained and evaluated once. ``on_run(results)`` is called after each run with the results so far:
+    ``paired`` holds, per table, each variant minus the table's reference, over the seeds every
+    variant of that table has finished."""
+    unknown = [t for t in tables if t not in TABLES]
+    if unknown:
+        raise ValueError(f"unknown table(s) {unknown}; expected some of {sorted(TABLES)}")
+    variants = {v: o for t in tables for v, o in TABLES[t].items()}
+    results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": []}
+                                  for v in variants}, "paired": {}}
+    done: dict[str, dict] = {}
+    for seed in seeds:
+        for variant, overrides in variants.items():
+            config = base.override(**overrides, seed=seed)
+            name = run_name(config)
+            if name not in done:
+                done[name] = _closed_loop_row(config.override(out=str(runs / name)), eval_settings, workers)
+            row = results["variants"][variant]
+            row["runs"].append(name)
+            row["seeds"].append(seed)
+            row["average_success"].append(done[name]["average_success"])
+            row["long_success"].append(done[name]["long_success"])
+            results["paired"] = closed_loop_paired(results["variants"], tables)
+            if on_run is not None:
+                on_run(results)
+    return results
+
+
+def closed_loop_paired(variants: dict, tables: list[str]) -> dict:
+    """``"<variant>-<reference>"``: the per-seed differences of average and long success from the
+    table's reference variant, their mean and 95% t-interval, over the seeds both have finished."""
+    paired = {}
+    for table in tables:
+        reference = variants[REFERENCE[table]]
+        for variant in TABLES[table]:
+            if variant == REFERENCE[table]:
+                continue
+            seeds = [s for s in variants[variant]["seeds"] if s in reference["seeds"]]
+            if not seeds:
+                continue
+            entry: dict = {"seeds": seeds}
+            for metric in ("average_success", "long_success"):
+                mine = dict(zip(variants[variant]["seeds"], variants[variant][metric]))
+                theirs = dict(zip(reference["seeds"], reference[metric]))
+                differences = [mine[s] - theirs[s] for s in seeds]
+                entry[metric] = {"differences": differences, **mean_interval(differences)}
+            entry.update(mean=entry["long_success"]["mean"], interval=entry["long_success"]["interval"])
+            paired[f"{variant}-{REFERENCE[table]}"] = entry
+    return paired
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
     parser = argparse.ArgumentParser(prog="python -m tsmask_lite.experiments.ablations", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--table", choices=sorted(TABLES), required=True)
+    parser.add_argument("--table", choices=sorted(TABLES), nargs="+", required=True,
+                        help="one table, or several with --metric success")
+    parser.add_argument("--metric", choices=("offline", "success"), default="offline",
+                        help="held-out action error, or success in the environment (the paper's)")
+    parser.add_argument("--eval-seed", type=int, default=2000,
+                        help="layouts of the success evaluation (Table I uses 0, validation 1000)")
+    parser.add_argument("--long-episodes", type=int, default=50, help="per long task, with --metric success")
+    parser.add_argument("--episodes", type=int, default=20, help="per other task, with --metric success")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--batch-size", type=int, default=32)
@@ -122,15 +225,35 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, required=True)
     args = parser.parse_args(argv)
     require_writable(parser, [args.json], [args.runs])                      # before any variant trains
-    if args.episodes_per_task:
+    if args.metric == "offline" and len(args.table) > 1:
+        parser.error("--metric offline scores one --table at a time")
+    for flag in ("long_episodes", "episodes"):
+        if getattr(args, flag) < 1:
+            parser.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}")
+    if args.episodes_per_task or args.metric == "success":
         from tsmask_lite.utils.runtime import configure_rendering
         configure_rendering()
     base = train_config_from_file(args.config) if args.config else TrainConfig()
     base = base.override(data=args.data or base.data.path, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
                                   warmup_steps=min(OptimConfig.warmup_steps, args.steps // 10 + 1),
                                   eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
-    results = run_table(args.table, base, args.seeds, args.runs, args.episodes_per_task, args.workers)
-    results["command"] = "python -m tsmask_lite.experiments.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m tsmask_lite.experiments.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
+    if args.metric == "success":
+        settings = {"eval_seed": args.eval_seed, "long_episodes": args.long_episodes, "episodes": args.episodes}
+        budget = {"steps": base.optim.steps, "batch_size": base.optim.batch_size, "warmup_steps": base.optim.warmup_steps,
+                  "data": base.data.path, "recipe": str(args.config) if args.config else "TrainConfig defaults",
+                  "threads": args.threads, **settings}
+
+        def write(partial: dict) -> None:
+            finished = min(len(v["seeds"]) for v in partial["variants"].values()) == len(args.seeds)
+            write_json_atomic(args.json, {"budget": budget, "command": command, "complete": finished, **partial})
+            print(json.dumps({k: {"seeds": v["seeds"], "average": v["average_success"], "long": v["long_success"]}
+                              for k, v in partial["variants"].items()}), flush=True)
+
+        closed_loop_tables(args.table, base, args.seeds, args.runs, settings, args.workers, on_run=write)
+        return
+    results = run_table(args.table[0], base, args.seeds, args.runs, args.episodes_per_task, args.workers)
+    results["command"] = command
     write_json_atomic(args.json, results)
     for variant, stats in results["variants"].items():
         print(f"{variant:>14}: " + ", ".join(f"{k} {v['mean']:.4f}" for k, v in stats.items()))
