@@ -38,6 +38,22 @@ def test_checkpoint_round_trip_and_errors(tmp_path):
     assert not (tmp_path / "b.safetensors").exists()
 
 
+def test_bytes_changed_inside_a_tensor_are_refused_on_load(tmp_path):
+    import struct
+
+    weights = {"w": torch.linspace(-1, 1, 64), "b": torch.zeros(3, dtype=torch.int64)}
+    path = save_checkpoint(tmp_path / "a.safetensors", weights, {"steps": 3})
+    data = bytearray(path.read_bytes())
+    start = 8 + struct.unpack("<Q", bytes(data[:8]))[0]          # safetensors: header length, header, tensor bytes
+    data[start + 40] ^= 0xFF
+    altered = tmp_path / "altered.safetensors"
+    altered.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="altered.safetensors is corrupt: its tensors do not match the SHA-256"):
+        load_checkpoint(altered)
+    state, _ = load_checkpoint(path)                              # the untouched file still loads
+    assert torch.equal(state["w"], weights["w"])
+
+
 def test_median_ms_restores_threads():
     before = torch.get_num_threads()
     t = median_ms(lambda: sum(range(1000)), repeats=5, threads=1)
