@@ -19,6 +19,33 @@ def test_configure_rendering_keeps_a_user_choice(monkeypatch):
     assert runtime.configure_rendering() == "osmesa"
 
 
+@pytest.mark.parametrize("module", ["tsmask_lite.pipeline.evaluate", "tsmask_lite.pipeline.viewer",
+                                    "tsmask_lite.envs", "tsmask_lite.pipeline.collect"])
+def test_every_entry_point_sets_the_rendering_back_end_before_mujoco_is_imported(module):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    probe = (f"import {module}, os, mujoco, tsmask_lite.utils.runtime as r; "
+             "print(os.environ['MUJOCO_GL'], r.configure_rendering())")
+    done = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == [runtime.default_mujoco_gl()] * 2
+
+
+def test_mujoco_imported_first_is_named_with_the_fix():
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    probe = "import mujoco, tsmask_lite.utils.runtime as r; r.configure_rendering()"
+    done = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode != 0
+    assert "import tsmask_lite before mujoco or set MUJOCO_GL=" in done.stderr
+
+
 @pytest.mark.parametrize("value, expected", [("", False), ("0", False), ("no", False), ("1", True), ("TRUE", True)])
 def test_fast_mode(monkeypatch, value, expected):
     monkeypatch.setenv(runtime.FAST_MODE_ENV, value)

@@ -10,9 +10,20 @@ the VLM). Around them: ``envs`` (LIBERO-mini in dm-control), ``pipeline`` (confi
 policy, training, evaluation, 3D viewer), ``course`` (notebook helpers), ``experiments`` (leaves:
 ablations, benchmark, probes) and ``utils``. ``collect``, ``train``, ``evaluate`` and ``bench`` at
 the top level only start those commands: ``python -m tsmask_lite.train``.
+
+Importing the package sets ``MUJOCO_GL`` to this operating system's back-end (unless it is set, or
+mujoco is already imported): MuJoCo reads it once, at its own import, so every command and notebook
+renders offscreen whichever module it imports first.
 """
 
+import sys as _sys
+
 __version__ = "0.1.0"
+
+if "mujoco" not in _sys.modules:
+    from tsmask_lite.utils.runtime import configure_rendering as _configure_rendering
+
+    _configure_rendering()
 
 # The notebooks in order: (file stem, what it teaches). Notebook 00 draws this as the course map.
 COURSE_MAP = [

@@ -45,8 +45,9 @@ def configure_rendering() -> str:
     """
     if "mujoco" in sys.modules and "MUJOCO_GL" not in os.environ:
         raise RuntimeError(
-            "mujoco was imported before MUJOCO_GL was set; call configure_rendering() first "
-            "(restart the kernel and run the setup cell before anything else)"
+            "mujoco was imported before MUJOCO_GL was set, so it cannot render offscreen; in a notebook, "
+            "restart the kernel and run the setup cell first; in a script, import tsmask_lite before mujoco "
+            f"or set MUJOCO_GL={default_mujoco_gl()} in the environment"
         )
     return os.environ.setdefault("MUJOCO_GL", default_mujoco_gl())
 
