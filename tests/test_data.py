@@ -51,6 +51,37 @@ def test_collect_removes_the_half_written_files_a_killed_run_left(dataset_dir):
     assert not leftover.exists() and not list(dataset_dir.rglob("*.tmp.npz"))
 
 
+def test_a_rerun_with_other_settings_is_refused_and_other_tasks_stay_listed(tmp_path):
+    other = "spatial/left_cube_in_bin"
+    collect(tmp_path, [TASK, other], episodes=1, seed=0, noise=0.3)
+    before = json.loads((tmp_path / "manifest.json").read_text())
+    for change, named in ((dict(seed=1), "seed 0 (this run: 1)"), (dict(noise=0.1), "noise 0.3 (this run: 0.1)"),
+                          (dict(image_size=32), "image_size 64 (this run: 32)")):
+        with pytest.raises(ValueError, match=named.replace("(", r"\(").replace(")", r"\)")):
+            collect(tmp_path, [TASK], **{"episodes": 1, "seed": 0, "noise": 0.3, **change})
+    assert json.loads((tmp_path / "manifest.json").read_text()) == before, "a refused run changes nothing"
+    collect(tmp_path, [TASK], episodes=2, seed=0, noise=0.3)          # one task, one more episode
+    after = json.loads((tmp_path / "manifest.json").read_text())
+    assert after["tasks"] == [TASK, other]
+    assert [e["file"] for e in after["episodes"]] == [
+        "episodes/object__red_cube_in_bin__0000.npz", "episodes/object__red_cube_in_bin__0001.npz",
+        "episodes/spatial__left_cube_in_bin__0000.npz"]
+    # killed before any manifest was written: the settings file made when collection started still guards it
+    fresh = tmp_path / "fresh"
+    collect(fresh, [TASK], episodes=1, seed=0, noise=0.3)
+    (fresh / "manifest.json").unlink()
+    with pytest.raises(ValueError, match="seed 0"):
+        collect(fresh, [TASK], episodes=1, seed=4, noise=0.3)
+
+
+def test_a_manifest_without_its_normaliser_names_the_fix(dataset_dir, tmp_path):
+    manifest = json.loads((dataset_dir / "manifest.json").read_text())
+    del manifest["normalizer"]
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"lacks \['normalizer'\].*tsmask_lite.collect --out"):
+        DemonstrationDataset(tmp_path)
+
+
 def test_same_seed_same_data(dataset_dir, tmp_path):
     collect(tmp_path, [TASK], episodes=1, seed=0, noise=0.3)
     a, b = load_episode(episode_path(dataset_dir, TASK, 0)), load_episode(episode_path(tmp_path, TASK, 0))

@@ -157,3 +157,13 @@ def test_mask_structure():
     assert s["fraction"].item() == pytest.approx(4 / 6)
     with pytest.raises(ValueError, match="bool tensor"):
         M.mask_structure(mask.float())
+
+
+def test_numpy_integer_sizes_are_accepted_as_ints():
+    import numpy as np
+
+    numpy_sized = M.temporal_spatial_mask(np.int64(2), np.int64(8), np.int32(4), 0.5, torch.Generator().manual_seed(0))
+    plain = M.temporal_spatial_mask(2, 8, 4, 0.5, torch.Generator().manual_seed(0))
+    assert torch.equal(numpy_sized, plain)
+    with pytest.raises(ValueError, match="T must be a positive int"):
+        M.temporal_spatial_mask(2, np.float64(8.0), 4, 0.5)

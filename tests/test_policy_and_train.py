@@ -113,6 +113,23 @@ def test_resume_refuses_a_different_config(tmp_path):
         train(tiny_config(out, lam=0.0), progress=False)
 
 
+def test_resume_refuses_data_that_changed_since_the_run_started(tmp_path):
+    import shutil
+
+    data = tmp_path / "demos"
+    shutil.copytree(SAMPLE, data)
+    out = tmp_path / "run"
+    train(tiny_config(out, data=str(data)), progress=False, stop_after=3)
+    manifest = json.loads((data / "manifest.json").read_text())
+    manifest["command"] = "the same data, collected by another command line"
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    train(tiny_config(out, data=str(data)), progress=False, stop_after=4)       # the command is not the data
+    manifest["normalizer"]["high"][0] += 0.5                                    # as a refit after more episodes
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="changed since this run started"):
+        train(tiny_config(out, data=str(data)), progress=False)
+
+
 def test_config_from_the_command_line_and_bad_values(tmp_path):
     config = parse_config(["--steps", "7", "--layer-aligned", "false", "--mask-scheme", "1d", "--lam", "0"])
     assert (config.optim.steps, config.model.layer_aligned, config.loss.mask_scheme, config.loss.lam) == (
@@ -129,6 +146,13 @@ def test_config_from_the_command_line_and_bad_values(tmp_path):
         path.write_text(json.dumps(typo))
         with pytest.raises(SystemExit):
             parse_config(["--config", str(path)])
+
+
+def test_numpy_numbers_in_a_config_become_plain_python_values():
+    config = TrainConfig().override(T=np.int64(8), steps=np.int32(5), lr=np.float32(0.5))
+    assert (type(config.model.T), type(config.optim.steps), type(config.optim.lr)) == (int, int, float)
+    assert json.loads(json.dumps(config.to_dict()))["model"]["T"] == 8            # config.json can be written
+    config.validate()
 
 
 def test_learning_rate_warms_up_then_decays_by_cosine():

@@ -151,3 +151,12 @@ def test_normalizer_errors():
         ActionNormalizer.from_dict({"low": [0.0]})
     with pytest.raises(TypeError, match="floating-point"):
         norm.normalize(np.zeros((2, 3), dtype=np.int64))
+
+
+def test_numpy_bin_counts_and_overflowing_statistics():
+    tokenizer = UniformActionTokenizer(np.int64(256))
+    assert type(tokenizer.num_bins) is int and tokenizer.num_bins == 256
+    with pytest.raises(ValueError, match="below 3.4e"):
+        ActionNormalizer(np.array([-3e38, 0.0]), np.array([3e38, 1.0]))      # finite, but the span overflows float32
+    with pytest.raises(ValueError, match="below 3.4e"):
+        ActionNormalizer.from_dict({"method": "quantile", "low": [1e39], "high": [1e39]})

@@ -139,6 +139,20 @@ def test_viewer_rejects_a_corrupt_episode(tmp_path):
         RolloutViewer([bad], port=_free_port())
 
 
+def test_viewer_takes_a_folder_of_episodes_and_names_an_empty_one(tmp_path, episode):
+    with pytest.raises(ValueError, match="holds no episode files"):
+        RolloutViewer(str(tmp_path), port=_free_port())
+    with pytest.raises(ValueError, match="is a folder, not an episode file"):
+        RolloutViewer([tmp_path], port=_free_port())
+    with pytest.raises(FileNotFoundError, match="gone.npz does not exist"):
+        RolloutViewer(tmp_path / "gone.npz", port=_free_port())
+    viewer = RolloutViewer(str(episode.parent), port=_free_port())
+    try:
+        assert viewer.paths == [episode]
+    finally:
+        viewer.stop()
+
+
 SHOT_STEP, SHOT_SIZE = 30, (1280, 800)
 CLEARLY_RED = 150, 2.0       # R above 150 and above twice G and twice B
 COLOUR_TOLERANCE = 40        # per channel, of 255

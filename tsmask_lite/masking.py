@@ -20,6 +20,7 @@ uniformly chosen position is masked). ``round`` is round-half-up: floor(x + 0.5)
 from __future__ import annotations
 
 import math
+import numbers
 
 import torch
 
@@ -28,7 +29,7 @@ MASK_SCHEMES = ("2d", "1d", "1d_matched")
 
 def _check_grid(batch: int, T: int, D: int) -> None:
     for name, value in (("batch", batch), ("T", T), ("D", D)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
             raise ValueError(f"{name} must be a positive int, got {value!r}")
 
 

@@ -17,6 +17,7 @@ Both accept NumPy arrays and torch tensors and return the same kind.
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, TypeVar
 
 import numpy as np
@@ -68,6 +69,10 @@ class ActionNormalizer:
             )
         if not (np.isfinite(low).all() and np.isfinite(high).all()):
             raise ValueError("low and high must be finite")
+        limit = float(np.finfo(np.float32).max)        # actions are normalised in float32: the span must fit
+        if (np.abs(low) > limit).any() or (np.abs(high) > limit).any() or (np.abs(high - low) > limit).any():
+            raise ValueError(f"low, high and high - low must stay below {limit:.3g} in magnitude (float32), "
+                             f"got low {low.tolist()} and high {high.tolist()}")
         if (high < low).any():
             dims = np.flatnonzero(high < low).tolist()
             raise ValueError(f"high < low in dimensions {dims}")
@@ -156,9 +161,9 @@ class UniformActionTokenizer:
     """
 
     def __init__(self, num_bins: int = 256) -> None:
-        if isinstance(num_bins, bool) or not isinstance(num_bins, int) or num_bins < 1:
+        if isinstance(num_bins, bool) or not isinstance(num_bins, numbers.Integral) or num_bins < 1:
             raise ValueError(f"num_bins must be a positive int, got {num_bins!r}")
-        self.num_bins = num_bins
+        num_bins = self.num_bins = int(num_bins)
         # e_j = -1 + 2j / V, exact for the paper's V = 256 (dyadic numbers) and e_V = 1 exactly.
         self.bin_edges = -1.0 + 2.0 * np.arange(num_bins + 1, dtype=np.float64) / num_bins
         self.bin_centers = ((self.bin_edges[:-1] + self.bin_edges[1:]) / 2).astype(np.float32)

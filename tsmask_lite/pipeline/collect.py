@@ -18,6 +18,7 @@ expert's release and rise), so a policy sees more than one "release" label per s
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -109,16 +110,42 @@ def _collect_job(job: tuple) -> str:
     return str(path)
 
 
+SETTINGS_FILE = "collect_settings.json"
+
+
+def _refuse_other_settings(out: Path, settings: dict) -> dict | None:
+    """The previous manifest of ``out`` (None if there is none); a folder whose episodes were made
+    with other settings (the settings file written when collection starts, else the manifest's) is
+    refused with the difference named, so a manifest never describes episodes it did not make."""
+    manifest_path, settings_path = out / "manifest.json", out / SETTINGS_FILE
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else None
+    before = json.loads(settings_path.read_text()) if settings_path.exists() else manifest
+    if before is not None:              # a setting an old manifest did not record is not compared
+        differ = [k for k, v in settings.items() if k in before and before[k] != v]
+        if differ:
+            named = ", ".join(f"{k} {before[k]} (this run: {settings[k]})" for k in differ)
+            raise ValueError(f"{out} holds episodes collected with {named}; resume with those settings, "
+                             "or collect into another --out")
+    write_json_atomic(settings_path, settings)
+    return manifest
+
+
 def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int = 64,
             workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
     """Record ``episodes`` demonstrations per task into ``out`` (resuming; the ``*.tmp.npz`` files a
-    killed run left are removed first), then write the manifest."""
+    killed run left are removed first), then write the manifest. A rerun must use the folder's
+    settings (seed, noise, image size, post-success steps); the tasks and episodes an earlier run
+    listed stay in the manifest beside this run's."""
     import numpy as np
 
     from tsmask_lite.pipeline.data import SCHEMA_VERSION, load_episode
     from tsmask_lite.tokenizer import ActionNormalizer
 
-    for leftover in Path(out).rglob("*.tmp.npz"):      # half-written episodes of a killed run: never loaded
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    previous = _refuse_other_settings(out, {"seed": seed, "noise": noise, "image_size": image_size,
+                                            "post_success_steps": post_success_steps})
+    for leftover in out.rglob("*.tmp.npz"):      # half-written episodes of a killed run: never loaded
         leftover.unlink()
     jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps)
             for i, t in enumerate(tasks) for k in range(episodes)]
@@ -134,7 +161,12 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
             _collect_job(job)
             bar.update()
     bar.close()
-    paths = [episode_path(out, t, k) for t, k, *_ in jobs]
+    task_of = {e["file"]: e["task"] for e in previous["episodes"]} if previous else {}    # an earlier run's: kept
+    task_of.update({str(episode_path(out, t, k).relative_to(out)): t for t, k, *_ in jobs})
+    if previous:
+        tasks = previous["tasks"] + [t for t in tasks if t not in previous["tasks"]]
+        episodes = max(episodes, previous["episodes_per_task"])
+    paths = [out / f for f in sorted(task_of, key=lambda f: (tasks.index(task_of[f]), f))]     # task, then episode
     episodes_meta, actions, instructions = [], [], set()
     for path in paths:
         ep = load_episode(path)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,16 @@ from tsmask_lite.vlm import VLMConfig
 
 HEADS = ("tsmask", *BASELINE_HEADS)
 MASK_SCHEMES = ("2d", "1d", "1d_matched")
+
+
+def _plain(kind: str, value: Any) -> Any:
+    """``value`` as the plain Python type the field declares (``np.int64(8)`` for an ``int`` field is
+    8), so configs from NumPy code validate and serialise to JSON; other values pass unchanged."""
+    if kind == "int" and isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    if kind == "float" and isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return float(value)
+    return value
 
 
 def _default_of(cls: type, name: str) -> Any:
@@ -193,6 +204,11 @@ class TrainConfig:
                 (groups[group] if group else top)[name] = value
             else:
                 raise ValueError(f"unknown config field {key!r}")
+        kinds = {f.name: f.type for f in dataclasses.fields(cls)}
+        top = {k: _plain(kinds[k], v) for k, v in top.items()}
+        for name, group in groups.items():
+            kinds = {f.name: f.type for f in dataclasses.fields(GROUPS[name])}
+            groups[name] = {k: _plain(kinds[k], v) for k, v in group.items()}
         return cls(**top, **{name: GROUPS[name](**groups[name]) for name in GROUPS})
 
 

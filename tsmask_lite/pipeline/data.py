@@ -11,6 +11,7 @@ normalised to [-1, 1]; past the episode end the chunk is padded (with the last a
 
 from __future__ import annotations
 
+import hashlib
 import json
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
@@ -29,6 +30,10 @@ EPISODE_KEYS = ("front", "wrist", "proprio", "actions", "qpos", "instruction", "
 def load_episode(path: str | Path) -> dict[str, np.ndarray]:
     """Read and check one episode file; a corrupt, truncated or incomplete file is an error naming it."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder, not an episode file; give the .npz files in it")
+    if not path.exists():
+        raise FileNotFoundError(f"episode file {path} does not exist")
     try:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
@@ -45,6 +50,13 @@ def load_episode(path: str | Path) -> dict[str, np.ndarray]:
     if not np.isfinite(data["actions"]).all() or not np.isfinite(data["proprio"]).all():
         raise ValueError(f"episode file {path} holds NaN or inf actions or proprioception")
     return data
+
+
+def manifest_fingerprint(manifest: dict) -> str:
+    """SHA-256 of a dataset manifest without its ``command``: it changes when the episodes, their
+    settings or the normaliser change, not when the same data are collected by another command line."""
+    content = {k: v for k, v in manifest.items() if k != "command"}
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
 
 class DemonstrationDataset(torch.utils.data.Dataset):
@@ -68,6 +80,11 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         if self.manifest.get("schema_version") != SCHEMA_VERSION:
             raise ValueError(f"{manifest_path}: schema version {self.manifest.get('schema_version')}, "
                              f"this code reads {SCHEMA_VERSION}")
+        missing = [k for k in ("normalizer", "instructions", "episodes") if k not in self.manifest]
+        if missing:
+            raise ValueError(f"{manifest_path} lacks {missing}: it was not written by a finished collect run; "
+                             f"run python -m tsmask_lite.collect --out {self.root} again to rewrite it")
+        self.fingerprint = manifest_fingerprint(self.manifest)
         self.normalizer = ActionNormalizer.from_dict(self.manifest["normalizer"])
         self.words = WordTokenizer.from_texts(self.manifest["instructions"])
         self.tokenizer = UniformActionTokenizer(256)

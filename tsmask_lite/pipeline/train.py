@@ -178,7 +178,7 @@ def _changed_fields(saved: dict, config: TrainConfig) -> set[str]:
 
 
 def _restore(path: Path, policy: TSMaskPolicy, optimizer: torch.optim.Optimizer, generator: torch.Generator,
-             config: TrainConfig) -> dict:
+             config: TrainConfig, dataset_sha256: str) -> dict:
     tensors, meta = load_checkpoint(path)
     if meta.get("kind") != "train_state":
         raise ValueError(f"{path} is not a training state (kind {meta.get('kind')!r})")
@@ -186,6 +186,10 @@ def _restore(path: Path, policy: TSMaskPolicy, optimizer: torch.optim.Optimizer,
     if differ:
         raise ValueError(f"{path} was written by a run with a different config ({sorted(differ)}); "
                          f"use another --out or delete it to start afresh")
+    if "dataset_sha256" in meta and meta["dataset_sha256"] != dataset_sha256:     # states before the field: unchecked
+        raise ValueError(f"the demonstrations in {config.data.path} changed since this run started (manifest "
+                         f"fingerprint {meta['dataset_sha256'][:12]} then, {dataset_sha256[:12]} now); resume "
+                         "with the data it started on, or train into another --out")
     policy.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     params = _all_params(optimizer)
     for name, value in tensors.items():
@@ -364,7 +368,8 @@ def _log_row(run: _Run, window: dict[str, list[float]], lr: float, seconds: floa
 
 def _save_state(run: _Run, state_path: Path, log_path: Path) -> None:
     """Weights, AdamW moments, the generator and the step (atomically), and the log so far."""
-    meta = {"kind": "train_state", "step": run.step, "elapsed_s": run.elapsed, "config": run.config.to_dict()}
+    meta = {"kind": "train_state", "step": run.step, "elapsed_s": run.elapsed, "config": run.config.to_dict(),
+            "dataset_sha256": run.train_set.fingerprint}
     save_checkpoint(state_path, _state_tensors(run.policy, run.optimizer, run.generator), meta)
     _write_log(log_path, run.log)
 
@@ -381,6 +386,7 @@ def _finish(run: _Run, out: Path, command: str | None, version: str) -> None:
         info = {"config": run.config.to_dict(), "steps": run.step, "wall_s": round(run.elapsed, 1),
                 "torch_threads": torch.get_num_threads(), "processes": run.world,
                 "train_windows": len(run.train_set), "train_episodes": len(run.train_set.episodes),
+                "dataset_sha256": run.train_set.fingerprint,
                 "final": run.log[-1] if run.log else {},
                 "command": command or "python -m tsmask_lite.train", "code_version": version}
         run.policy.save(out / "policy.safetensors", training=info)
@@ -399,7 +405,7 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
     if not state_path.exists():
         _refuse_to_overwrite(out, config)
     if state_path.exists():
-        meta = _restore(state_path, run.policy, run.optimizer, run.generator, config)
+        meta = _restore(state_path, run.policy, run.optimizer, run.generator, config, run.train_set.fingerprint)
         run.step, run.elapsed = meta["step"], meta["elapsed_s"]
         run.log = [r for r in read_log(log_path) if r["step"] <= run.step] if log_path.exists() else []
     elif run.rank == 0:
@@ -481,7 +487,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python -m tsmask_lite.train " + " ".join(sys.argv[1:] if argv is None else argv)
     try:
         policy = train(config, command=command)
-    except FloatingPointError as exc:
+    except (FloatingPointError, ValueError, FileNotFoundError) as exc:     # a diverged run, bad data or run folder
         sys.exit(f"error: {exc}")
     if int(os.environ.get("RANK", "0")) == 0:
         print(f"policy written to {Path(config.out) / 'policy.safetensors'} "

@@ -210,8 +210,13 @@ class RolloutViewer:
     """Live viewer of recorded episodes; ``predicted[i][t]`` (K, 3) draws a predicted path at step t
     (by default the ``predicted_path`` a policy rollout file stores, if any)."""
 
-    def __init__(self, episodes: Sequence[str | Path], host: str = "127.0.0.1", port: int = 8080,
+    def __init__(self, episodes: str | Path | Sequence[str | Path], host: str = "127.0.0.1", port: int = 8080,
                  predicted: Sequence[Sequence[np.ndarray] | None] | None = None) -> None:
+        if isinstance(episodes, (str, Path)):            # one file, or a folder of them (evaluate --rollouts DIR)
+            one = Path(episodes)
+            episodes = sorted(one.glob("*.npz")) if one.is_dir() else [one]
+            if not episodes:
+                raise ValueError(f"folder {one} holds no episode files (*.npz)")
         if not episodes:
             raise ValueError("give at least one episode file")
         self.paths = [Path(p) for p in episodes]
