@@ -106,6 +106,42 @@ def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path, trai
     assert [r["step"] for r in read_log(out / "log.jsonl")][-2:] == [4, 6]
 
 
+def test_weight_average_warms_up_and_swaps_in_and_out():
+    from tsmask_lite.pipeline.weight_average import WeightAverage
+
+    model = torch.nn.Linear(2, 1)
+    torch.nn.init.zeros_(model.weight)
+    average = WeightAverage(model, decay=0.99)
+    assert average.decay_at(1) == pytest.approx(2 / 11) and average.decay_at(10 ** 6) == 0.99
+    with torch.no_grad():
+        model.weight.fill_(1.0)
+    average.update(model, step=1)                       # 2/11 of the old zeros, 9/11 of the new ones
+    assert torch.allclose(average.shadow["weight"], torch.full((1, 2), 9 / 11))
+    with average.applied(model):
+        assert torch.allclose(model.weight, torch.full((1, 2), 9 / 11))
+    assert torch.equal(model.weight, torch.ones(1, 2))
+    with pytest.raises(ValueError, match="EMA decay"):
+        WeightAverage(model, 1.0)
+
+
+def test_an_ema_run_trains_the_same_weights_saves_their_average_and_resumes_exactly(tmp_path, trained):
+    ema = train(tiny_config(tmp_path / "ema", ema_decay=0.9), progress=False)
+    plain_log, ema_log = read_log(trained[0] / "log.jsonl"), read_log(tmp_path / "ema" / "log.jsonl")
+    assert [r["loss"] for r in ema_log] == [r["loss"] for r in plain_log], "the average does not change training"
+    raw = trained[1].model.state_dict()
+    assert any(not torch.equal(v, raw[k]) for k, v in ema.model.state_dict().items() if v.is_floating_point())
+    saved, _ = TSMaskPolicy.load(tmp_path / "ema" / "policy.safetensors")
+    for name, value in saved.model.state_dict().items():
+        torch.testing.assert_close(value, ema.model.state_dict()[name], rtol=0, atol=0)
+    out = tmp_path / "ema_resumed"
+    train(tiny_config(out, ema_decay=0.9), progress=False, stop_after=3)
+    resumed = train(tiny_config(out, ema_decay=0.9), progress=False)
+    for name, value in resumed.model.state_dict().items():
+        torch.testing.assert_close(value, ema.model.state_dict()[name], rtol=0, atol=0, msg=name)
+    with pytest.raises(ValueError, match="ema_decay must lie in"):
+        tiny_config(out, ema_decay=1.0).validate()
+
+
 def test_resume_refuses_a_different_config(tmp_path):
     out = tmp_path / "run"
     train(tiny_config(out), progress=False, stop_after=3)

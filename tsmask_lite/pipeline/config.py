@@ -104,6 +104,7 @@ class OptimConfig:
     min_lr_ratio: float = 0.05        # cosine decays to lr * min_lr_ratio
     weight_decay: float = 0.01
     grad_clip: float = 1.0
+    ema_decay: float = 0.0            # > 0: validate and save an EMA of the weights (weight_average.py)
 
 
 @dataclass
@@ -155,10 +156,13 @@ class TrainConfig:
         numbers = {"lam": self.loss.lam, "lr": self.optim.lr, "bin_sigma": self.loss.bin_sigma,
                    "grad_clip": self.optim.grad_clip, "weight_decay": self.optim.weight_decay,
                    "min_lr_ratio": self.optim.min_lr_ratio, "aux_weight": self.loss.aux_weight,
-                   "label_smoothing": self.loss.label_smoothing, "temperature": self.decoding.temperature}
+                   "label_smoothing": self.loss.label_smoothing, "temperature": self.decoding.temperature,
+                   "ema_decay": self.optim.ema_decay}
         for name, value in numbers.items():
             if not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value}")
+        if not 0 <= self.optim.ema_decay < 1:
+            raise ValueError(f"ema_decay must lie in [0, 1) (0: no average), got {self.optim.ema_decay}")
         if self.loss.lam < 0 or self.optim.lr <= 0 or self.loss.bin_sigma < 0 or self.optim.grad_clip <= 0:
             raise ValueError("need lam >= 0, lr > 0, bin_sigma >= 0 and grad_clip > 0")
         if not 1 <= self.decoding.execute <= self.model.T:

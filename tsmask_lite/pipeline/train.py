@@ -26,6 +26,7 @@ autoregressive`` or ``--head regression`` trains a baseline head instead of the 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import fcntl
 import json
@@ -46,6 +47,7 @@ from tsmask_lite.baselines import BaselineModel, HeadConfig
 from tsmask_lite.pipeline.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
 from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.pipeline.policy import CAMERAS, TSMaskPolicy, build_model
+from tsmask_lite.pipeline.weight_average import WeightAverage
 from tsmask_lite.utils.atomic import atomic_path, require_writable, write_json_atomic
 from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.utils.runtime import code_version
@@ -161,8 +163,11 @@ def _all_params(optimizer: torch.optim.Optimizer) -> list[torch.nn.Parameter]:
     return [p for group in optimizer.param_groups for p in group["params"]]
 
 
-def _state_tensors(policy: TSMaskPolicy, optimizer: torch.optim.Optimizer, generator: torch.Generator) -> dict:
+def _state_tensors(policy: TSMaskPolicy, optimizer: torch.optim.Optimizer, generator: torch.Generator,
+                   average: WeightAverage | None) -> dict:
     tensors = {f"model.{k}": v for k, v in policy.model.state_dict().items()}
+    if average is not None:
+        tensors.update({f"ema.{k}": v for k, v in average.shadow.items()})
     for i, param in enumerate(_all_params(optimizer)):
         for key, value in optimizer.state.get(param, {}).items():
             tensors[f"optim.{i}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
@@ -178,7 +183,7 @@ def _changed_fields(saved: dict, config: TrainConfig) -> set[str]:
 
 
 def _restore(path: Path, policy: TSMaskPolicy, optimizer: torch.optim.Optimizer, generator: torch.Generator,
-             config: TrainConfig, dataset_sha256: str) -> dict:
+             config: TrainConfig, dataset_sha256: str, average: WeightAverage | None) -> dict:
     tensors, meta = load_checkpoint(path)
     if meta.get("kind") != "train_state":
         raise ValueError(f"{path} is not a training state (kind {meta.get('kind')!r})")
@@ -191,6 +196,8 @@ def _restore(path: Path, policy: TSMaskPolicy, optimizer: torch.optim.Optimizer,
                          f"fingerprint {meta['dataset_sha256'][:12]} then, {dataset_sha256[:12]} now); resume "
                          "with the data it started on, or train into another --out")
     policy.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    if average is not None:
+        average.shadow = {k[4:]: v for k, v in tensors.items() if k.startswith("ema.")}
     params = _all_params(optimizer)
     for name, value in tensors.items():
         if name.startswith("optim."):
@@ -309,6 +316,7 @@ class _Run:
     optimizer: torch.optim.Optimizer
     generator: torch.Generator      # picks the (global) batch; the only generator with one process
     local: torch.Generator          # this process's augmentation and masks
+    average: WeightAverage | None   # the EMA of the weights (validated and saved), with ema_decay > 0
     step: int = 0
     elapsed: float = 0.0            # training seconds before this process started (a resumed run)
     log: list[dict] = dataclasses.field(default_factory=list)
@@ -327,8 +335,10 @@ def _set_up(config: TrainConfig) -> _Run:
     # one process: one generator for everything (so a resume is exact); several: the shared generator picks
     # the global batch (each process takes its slice), a per-process one draws augmentation and masks
     local = generator if world == 1 else torch.Generator().manual_seed(config.seed * 1000 + rank + 1)
+    average = WeightAverage(model, config.optim.ema_decay) if config.optim.ema_decay > 0 else None
     return _Run(config, rank, world, device, train_set, val_set, policy, runner,
-                WindowSampler(train_set, config.data.task_weights), make_optimizer(model, config), generator, local)
+                WindowSampler(train_set, config.data.task_weights), make_optimizer(model, config), generator, local,
+                average)
 
 
 def _training_step(run: _Run) -> dict[str, float]:
@@ -352,6 +362,8 @@ def _training_step(run: _Run) -> dict[str, float]:
             "Start again with a lower --lr (or a smaller --grad-clip) and a new --out")
     run.optimizer.step()
     run.step += 1
+    if run.average is not None:
+        run.average.update(run.policy.model, run.step)
     return {"lr": lr, **{k: v.item() for k, v in losses.items() if k.endswith("loss")}}
 
 
@@ -361,7 +373,8 @@ def _log_row(run: _Run, window: dict[str, list[float]], lr: float, seconds: floa
     row = {"step": run.step, "lr": lr, **{k: float(np.mean(v)) for k, v in window.items()},
            "elapsed_s": round(seconds, 2)}
     if run.rank == 0 and run.val_set is not None and (run.step % c.eval_every == 0 or run.step == c.optim.steps):
-        row.update(validation_metrics(run.policy, run.val_set, c.data.val_windows, c.seed))
+        with run.average.applied(run.policy.model) if run.average is not None else contextlib.nullcontext():
+            row.update(validation_metrics(run.policy, run.val_set, c.data.val_windows, c.seed))
         run.policy.model.train()
     return row
 
@@ -370,7 +383,7 @@ def _save_state(run: _Run, state_path: Path, log_path: Path) -> None:
     """Weights, AdamW moments, the generator and the step (atomically), and the log so far."""
     meta = {"kind": "train_state", "step": run.step, "elapsed_s": run.elapsed, "config": run.config.to_dict(),
             "dataset_sha256": run.train_set.fingerprint}
-    save_checkpoint(state_path, _state_tensors(run.policy, run.optimizer, run.generator), meta)
+    save_checkpoint(state_path, _state_tensors(run.policy, run.optimizer, run.generator, run.average), meta)
     _write_log(log_path, run.log)
 
 
@@ -405,7 +418,8 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
     if not state_path.exists():
         _refuse_to_overwrite(out, config)
     if state_path.exists():
-        meta = _restore(state_path, run.policy, run.optimizer, run.generator, config, run.train_set.fingerprint)
+        meta = _restore(state_path, run.policy, run.optimizer, run.generator, config, run.train_set.fingerprint,
+                        run.average)
         run.step, run.elapsed = meta["step"], meta["elapsed_s"]
         run.log = [r for r in read_log(log_path) if r["step"] <= run.step] if log_path.exists() else []
     elif run.rank == 0:
@@ -432,6 +446,8 @@ def _train_locked(config: TrainConfig, out: Path, progress: bool, stop_after: in
             _save_state(run, state_path, log_path)
     bar.close()
     run.policy.model.eval()
+    if run.average is not None and run.step >= steps:        # the finished policy is the average
+        run.policy.model.load_state_dict(run.average.shadow)
     _finish(run, out, command, version)
     return run.policy
 
