@@ -141,6 +141,20 @@ def test_diagnosis_of_a_finished_and_an_unfinished_episode():
     assert failure_kind(lifted) == "stage 2 (blue -> plate): lifted, left off the goal"
 
 
+def test_stage_confusion_is_a_later_cube_left_at_an_earlier_stage_goal():
+    from tsmask_lite.pipeline.evaluate import diagnose, stage_confusion
+
+    ep = load_episode("data/sample/episodes/long__red_in_bin_then_blue_on_plate__0000.npz")
+    done = diagnose(str(ep["task"]), int(ep["seed"]), ep["qpos"])
+    first, second = done["stages"]
+    assert first["nearest_earlier_goal_m"] is None and second["nearest_earlier_goal_m"] > 0.05   # blue on the plate
+    assert not stage_confusion(done)
+    in_the_bin = dict(second, done=False, distance_to_goal_m=0.2, nearest_earlier_goal_m=0.02)
+    assert stage_confusion({"stages": [first, in_the_bin], "other_cubes_moved": []})
+    never_lifted = dict(in_the_bin, ever_lifted=False)         # knocked there, not carried there
+    assert not stage_confusion({"stages": [first, never_lifted], "other_cubes_moved": []})
+
+
 def test_viewer_opens_policy_rollouts_with_their_predicted_paths(tmp_path):
     from tsmask_lite.pipeline.viewer import RolloutViewer
 

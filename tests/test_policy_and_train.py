@@ -260,7 +260,8 @@ def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pa
         calls.append((Path(checkpoint).parent.name, tuple(tasks), episodes, seed))
         # a rate that differs by run, so the pairing has something to subtract
         rate = 0.5 + 0.1 * ("lam0_" in str(checkpoint)) + 0.05 * int(Path(checkpoint).parent.name[-1])
-        return {"tasks": {t: rate for t in tasks}}
+        return {"tasks": {t: rate for t in tasks}, "failed_seeds": {t: [] for t in tasks},
+                "stage_confusions": {t: 1 for t in tasks}}
 
     monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
     base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
@@ -278,6 +279,7 @@ def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pa
     assert paired["seeds"] == [0, 1] and paired["average_success"]["differences"] == pytest.approx([0.1, 0.1])
     assert paired["mean"] == pytest.approx(0.1) and set(results["paired"]) == {"lambda_0-lambda_0.5", "lambda_1-lambda_0.5"}
     assert results["variants"]["lambda_1"]["average_success"] == pytest.approx([0.5, 0.55])
+    assert results["variants"]["lambda_1"]["long_stage_confusions"] == [3, 3]        # one per long task
     # a second sweep (another table sharing the lambda 0.5 run) reuses the kept evaluations
     calls.clear()
     again = closed_loop_tables(["unroll"], base, [0, 1], tmp_path / "runs", settings)

@@ -119,27 +119,30 @@ def closed_loop_evaluation(checkpoint: Path, eval_seed: int, long_episodes: int,
                            workers: int = 1) -> dict:
     """Success of one checkpoint on ``long_episodes`` layouts of each long task and ``episodes`` of
     every other task (layouts of ``evaluate --seed eval_seed``): the average over the twelve task
-    rates, the per-suite rates and the failed layout seeds (for pairing)."""
+    rates, the per-suite rates, the failed layout seeds (for pairing) and the long-suite failures
+    that are stage confusions (``evaluate.stage_confusion``)."""
     from tsmask_lite.envs import SUITES, list_tasks
     from tsmask_lite.pipeline.evaluate import evaluate
 
-    rows = {}
+    rows, failed, confusions = {}, {}, 0
     for count, suites in ((long_episodes, ["long"]), (episodes, [s for s in SUITES if s != "long"])):
         tasks = [t for s in suites for t in list_tasks(s)]
-        rows.update(evaluate(checkpoint, tasks, count, seed=eval_seed, workers=workers, parallel=10,
-                             progress=False)["tasks"])
+        summary = evaluate(checkpoint, tasks, count, seed=eval_seed, workers=workers, parallel=10, progress=False)
+        rows.update(summary["tasks"])
+        failed.update(summary["failed_seeds"])
+        confusions += sum(summary["stage_confusions"][t] for t in list_tasks("long") if t in tasks)
     suites = {s: float(np.mean([rows[t] for t in list_tasks(s)])) for s in SUITES}
     return {"average_success": float(np.mean(list(rows.values()))), "long_success": suites["long"],
-            "suites": suites, "tasks": rows}
+            "suites": suites, "tasks": rows, "failed_seeds": failed, "long_stage_confusions": confusions}
 
 
 def _closed_loop_row(config: TrainConfig, eval_settings: dict, workers: int) -> dict:
     """Train ``config`` (resuming its run) and evaluate it, reusing an evaluation kept in its folder."""
     out = Path(config.out)
     kept = out / "closed_loop_eval.json"
-    if kept.exists():
+    if kept.exists():                   # kept before the stage-confusion count existed: evaluated again
         record = json.loads(kept.read_text())
-        if record.get("settings") == eval_settings:
+        if record.get("settings") == eval_settings and "long_stage_confusions" in record["result"]:
             return record["result"]
     train(config, progress=False, command=f"ablations --metric success {out.name}")
     result = closed_loop_evaluation(out / "policy.safetensors", workers=workers, **eval_settings)
@@ -158,8 +161,8 @@ def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], r
     if unknown:
         raise ValueError(f"unknown table(s) {unknown}; expected some of {sorted(TABLES)}")
     variants = {v: o for t in tables for v, o in TABLES[t].items()}
-    results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": []}
-                                  for v in variants}, "paired": {}}
+    results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": [],
+                                      "long_stage_confusions": []} for v in variants}, "paired": {}}
     done: dict[str, dict] = {}
     for seed in seeds:
         for variant, overrides in variants.items():
@@ -172,6 +175,7 @@ def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], r
             row["seeds"].append(seed)
             row["average_success"].append(done[name]["average_success"])
             row["long_success"].append(done[name]["long_success"])
+            row["long_stage_confusions"].append(done[name]["long_stage_confusions"])
             results["paired"] = closed_loop_paired(results["variants"], tables)
             if on_run is not None:
                 on_run(results)

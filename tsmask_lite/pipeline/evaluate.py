@@ -144,15 +144,21 @@ class StageTracker:
             self.highest[key] = max(self.highest[key], position[2])
 
     def report(self) -> dict:
-        """Per stage, from the state now: done, how far its cube is from its goal, whether it was ever
-        lifted (2 cm above its start); and which cubes no stage names moved more than 2 cm."""
+        """Per stage, from the state now: done, how far its cube is from its goal and (after the first
+        stage) from the nearest earlier stage's goal, whether it was ever lifted (2 cm above its
+        start); and which cubes no stage names moved more than 2 cm."""
         task, physics = self.env.task, self.env.physics
         end, stages = self._positions(), []
+        goals = [task.place_position(physics, stage.place) for stage in task.spec.stages]
+
+        def distance(key: str, goal: np.ndarray) -> float:
+            return round(float(np.linalg.norm(end[key][:2] - goal[:2])), 3)
+
         for k, stage in enumerate(task.spec.stages):
-            goal = task.place_position(physics, stage.place)
             stages.append({"stage": k + 1, "pick": stage.pick, "place": stage.place,
                            "done": bool(task.stage_done(physics, stage)),
-                           "distance_to_goal_m": round(float(np.linalg.norm(end[stage.pick][:2] - goal[:2])), 3),
+                           "distance_to_goal_m": distance(stage.pick, goals[k]),
+                           "nearest_earlier_goal_m": min((distance(stage.pick, g) for g in goals[:k]), default=None),
                            "ever_lifted": bool(self.highest[stage.pick] > self.start[stage.pick][2] + 0.02)})
         targets = {stage.pick for stage in task.spec.stages} | {stage.place for stage in task.spec.stages}
         moved = [k for k in end if k not in targets and np.linalg.norm(end[k][:2] - self.start[k][:2]) > 0.02]
@@ -193,6 +199,17 @@ def describe(diagnosis: dict) -> str:
     if diagnosis["other_cubes_moved"]:
         parts.append("wrong cube(s) moved: " + ", ".join(diagnosis["other_cubes_moved"]))
     return "; ".join(parts)
+
+
+STAGE_CONFUSION_RADIUS_M = 0.05
+
+
+def stage_confusion(diagnosis: dict) -> bool:
+    """True when a later stage's cube was lifted and left, not on its own goal, within 5 cm of an
+    earlier stage's goal: the policy did the earlier stage again with the next cube (a single-frame
+    policy must read from the scene which stage it is in)."""
+    return any(not st["done"] and st["ever_lifted"] and st.get("nearest_earlier_goal_m") is not None
+               and st["nearest_earlier_goal_m"] < STAGE_CONFUSION_RADIUS_M for st in diagnosis["stages"])
 
 
 def failure_kind(diagnosis: dict) -> str:
@@ -313,6 +330,8 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
                    failed_seeds={t: [ep["seed"] for ep in results[t] if not ep["success"]] for t in tasks},
                    failures={t: [{"seed": ep["seed"], "what": describe(ep["diagnosis"]), **ep["diagnosis"]}
                                  for ep in results[t] if not ep["success"]] for t in tasks},
+                   stage_confusions={t: sum(stage_confusion(ep["diagnosis"]) for ep in results[t] if not ep["success"])
+                                     for t in tasks},
                    wall_s=round(time.perf_counter() - start, 1))
     return summary
 
