@@ -134,3 +134,22 @@ def test_unroll_backfills_nothing_for_the_first_iteration_and_single_token_grids
     share = unroll_backfill_skipped(samples=20_000)
     assert 1 / 7 < share < 0.3          # at least every sample drawn at i = 1 (1 in 7 at I = 8), not most
     assert unroll_backfill_skipped(T=1, D=1, samples=100) == 1.0   # one masked token always stays masked
+
+
+def test_fill_at_least_one_back_fills_a_token_whenever_two_are_masked():
+    generator = torch.Generator().manual_seed(0)
+    mask = torch.zeros(3, 8, 4, dtype=torch.bool)
+    mask[0, 0, :2] = True                 # |M| = 2: the paper's count keeps both masked at i = 1
+    mask[1, 0, 0] = True                  # |M| = 1: that one must stay masked (the loss needs a position)
+    mask[2] = True                        # |M| = 32
+    logits, targets = torch.randn(3, 8, 4, 16, generator=generator), torch.zeros(3, 8, 4, dtype=torch.long)
+    both_kept = 0
+    for seed in range(40):
+        _, paper = unroll_inputs(logits, targets, mask, 16, 8, torch.Generator().manual_seed(seed))
+        _, filled = unroll_inputs(logits, targets, mask, 16, 8, torch.Generator().manual_seed(seed), fill_at_least_one=True)
+        both_kept += int(paper[0].sum() == 2)
+        assert filled[0].sum() == 1 and filled[1].sum() == 1
+        assert 1 <= filled[2].sum() <= 31 and (filled <= mask).all()
+    assert both_kept > 0, "some draw of i keeps the whole two-token mask under the paper's count"
+    share = unroll_backfill_skipped(samples=20_000, fill_at_least_one=True)
+    assert share < 0.08 and unroll_backfill_skipped(samples=20_000) > 0.15

@@ -73,12 +73,14 @@ def masked_token_loss(logits: torch.Tensor, targets: torch.Tensor, mask: torch.T
 
 
 def unroll_inputs(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, mask_id: int,
-                  num_iters: int = 8, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                  num_iters: int = 8, generator: torch.Generator | None = None,
+                  fill_at_least_one: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """The second pass's input: back-fill the most confident predictions, keep the rest masked.
 
     Per sample a random iteration i in 1..I-1 sets how many stay masked, ceil(gamma(i/I) |M|) >= 1;
     those are the lowest-confidence masked positions. No gradient flows through the back-fill.
-    Returns (tokens, still_masked).
+    ``fill_at_least_one`` (not the paper's count) keeps at most |M| - 1 masked when |M| >= 2, so the
+    second pass always sees at least one back-filled prediction. Returns (tokens, still_masked).
     """
     if num_iters < 2:
         raise ValueError(f"the step-unroll loss needs num_iters >= 2, got {num_iters}")
@@ -89,7 +91,10 @@ def unroll_inputs(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tenso
         n_masked = mask.flatten(1).sum(dim=1)
         iteration = torch.randint(1, num_iters, (b,), generator=generator)
         gamma = torch.tensor([remask_gamma(i / num_iters) for i in iteration.tolist()])
-        keep_masked = torch.ceil(gamma * n_masked.cpu()).long().clamp(min=1).to(mask.device)
+        keep_masked = torch.ceil(gamma * n_masked.cpu()).long()
+        if fill_at_least_one:
+            keep_masked = torch.minimum(keep_masked, n_masked.cpu() - 1)
+        keep_masked = keep_masked.clamp(min=1).to(mask.device)
         ranked = torch.where(mask, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
         still_masked = lowest_k(ranked, keep_masked[:, None]).view_as(mask) & mask
         tokens = torch.where(mask, predicted, targets)
@@ -97,14 +102,17 @@ def unroll_inputs(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tenso
     return tokens, still_masked
 
 
-def unroll_backfill_skipped(T: int = 8, D: int = 4, num_iters: int = 8, samples: int = 100_000, seed: int = 0) -> float:
+def unroll_backfill_skipped(T: int = 8, D: int = 4, num_iters: int = 8, samples: int = 100_000, seed: int = 0,
+                            fill_at_least_one: bool = False) -> float:
     """Share of training samples (2D masks, ``sample_mask_ratio``) whose step-unroll pass back-fills
     nothing: ``unroll_inputs`` keeps ceil(gamma(i/I) |M|) masked, which is all of M when i = 1 and
-    |M| <= 52 at I = 8. For those samples the second pass repeats the first, lowering the effective lambda."""
+    |M| <= 52 at I = 8. For those samples the second pass repeats the first, lowering the effective
+    lambda. With ``fill_at_least_one`` only the single-token masks are left."""
     generator = torch.Generator().manual_seed(seed)
     mask = make_mask("2d", samples, T, D, sample_mask_ratio(samples, generator), generator)
     logits = torch.randn(samples, T, D, 8, generator=generator)      # the count does not depend on the logits
-    _, still_masked = unroll_inputs(logits, torch.zeros(samples, T, D, dtype=torch.long), mask, 8, num_iters, generator)
+    _, still_masked = unroll_inputs(logits, torch.zeros(samples, T, D, dtype=torch.long), mask, 8, num_iters, generator,
+                                    fill_at_least_one)
     return (still_masked == mask).flatten(1).all(dim=1).float().mean().item()
 
 
@@ -118,7 +126,7 @@ def combine_losses(mask_loss: torch.Tensor, unroll_loss: torch.Tensor, lam: floa
 def ts_mask_loss(predict: Callable[[torch.Tensor], torch.Tensor], targets: torch.Tensor, mask: torch.Tensor,
                  mask_id: int, lam: float = 0.5, num_iters: int = 8, valid: torch.Tensor | None = None,
                  generator: torch.Generator | None = None, label_smoothing: float = 0.0,
-                 bin_sigma: float = 0.0) -> dict[str, torch.Tensor]:
+                 bin_sigma: float = 0.0, fill_at_least_one: bool = False) -> dict[str, torch.Tensor]:
     """Both passes: ``predict(tokens)`` gives logits for a (B, T, D) grid with ``mask_id`` at masked cells.
 
     Returns ``{"loss", "mask_loss", "unroll_loss"}``; with ``lam = 0`` the second pass is skipped
@@ -131,7 +139,7 @@ def ts_mask_loss(predict: Callable[[torch.Tensor], torch.Tensor], targets: torch
     mask_loss = masked_token_loss(logits, targets, mask, valid, label_smoothing, bin_sigma)
     if lam == 0:
         return {"loss": mask_loss, "mask_loss": mask_loss, "unroll_loss": torch.zeros_like(mask_loss)}
-    tokens2, mask2 = unroll_inputs(logits, targets, mask, mask_id, num_iters, generator)
+    tokens2, mask2 = unroll_inputs(logits, targets, mask, mask_id, num_iters, generator, fill_at_least_one)
     unroll_loss = masked_token_loss(predict(tokens2), targets, mask2, valid, label_smoothing, bin_sigma)
     return {"loss": combine_losses(mask_loss, unroll_loss, lam), "mask_loss": mask_loss, "unroll_loss": unroll_loss}
 

@@ -104,7 +104,7 @@ class TSMaskModel(nn.Module):
              lam: float = 0.5, num_iters: int = 8, valid: torch.Tensor | None = None,
              generator: torch.Generator | None = None, label_smoothing: float = 0.0,
              bin_sigma: float = 0.0, actions: torch.Tensor | None = None,
-             aux_weight: float = 1.0) -> dict[str, torch.Tensor]:
+             aux_weight: float = 1.0, fill_at_least_one: bool = False) -> dict[str, torch.Tensor]:
         """Training loss for target token grids (B, T, D): sample r per sample, mask with
         ``mask_scheme`` ("2d", "1d" or "1d_matched"), L = (L_mask + lam L_unroll) / (1 + lam).
 
@@ -118,7 +118,7 @@ class TSMaskModel(nn.Module):
         states = self.backbone(batch)
         condition = self.expert.condition(states)
         losses = ts_mask_loss(lambda tokens: self.expert(tokens, condition), targets, mask, self.mask_id, lam,
-                              num_iters, valid, generator, label_smoothing, bin_sigma)
+                              num_iters, valid, generator, label_smoothing, bin_sigma, fill_at_least_one)
         if self.aux_head is not None:
             if actions is None:
                 raise ValueError("a model with an aux_head needs the normalised actions for its loss")

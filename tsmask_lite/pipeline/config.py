@@ -91,6 +91,7 @@ class LossConfig:
     bin_sigma: float = 1.5            # > 0: Gaussian neighbour-bin targets (not in the paper; 0 = plain CE)
     label_smoothing: float = 0.0
     aux_weight: float = 1.0           # > 0: auxiliary L1 regression of the chunk from the AQ stream
+    unroll_fill_at_least_one: bool = False   # the unroll pass back-fills >= 1 token when |M| >= 2 (not the paper)
 
 
 @dataclass

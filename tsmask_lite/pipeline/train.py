@@ -266,7 +266,7 @@ class _LossModule(torch.nn.Module):
         return self.model.loss(batch, batch["tokens"], mask_scheme=c.mask_scheme, lam=c.lam,
                                num_iters=self.config.decoding.num_iters, valid=batch["valid"], generator=generator,
                                label_smoothing=c.label_smoothing, actions=batch["actions"], aux_weight=c.aux_weight,
-                               bin_sigma=c.bin_sigma)
+                               bin_sigma=c.bin_sigma, fill_at_least_one=c.unroll_fill_at_least_one)
 
 
 def _init_distributed() -> tuple[int, int, torch.device]:
