@@ -11,10 +11,13 @@ from tsmask_lite.envs import SUITES, list_tasks, make  # noqa: E402
 from tsmask_lite.envs.experts import ScriptedExpert, run_expert  # noqa: E402
 from tsmask_lite.envs.tasks import ACTION_DIM, PROPRIO_DIM, TASKS  # noqa: E402
 
+LIBERO_MINI = [t for s in SUITES for t in list_tasks(s)]
+
 
 def test_suites_and_names():
-    names = list_tasks()
+    names = LIBERO_MINI
     assert len(names) == 12 and len(set(names)) == 12
+    assert list_tasks() == names + list_tasks("dmc"), "dm_control's tasks come after LIBERO-mini's"
     for suite in SUITES:
         assert len(list_tasks(suite)) >= 3 and all(n.startswith(suite + "/") for n in list_tasks(suite))
     assert all(len(TASKS[n].stages) == 2 for n in list_tasks("long")), "long tasks have two stages"
@@ -56,7 +59,7 @@ def test_not_solved_at_start_and_image_size():
     assert not env.task.success(env.physics) and ts.reward in (None, 0.0)
 
 
-@pytest.mark.parametrize("name", list_tasks())
+@pytest.mark.parametrize("name", LIBERO_MINI)
 def test_expert_solves_each_task(name):
     env = make(name, seed=0)
     ok, steps = run_expert(env, seed=11)
@@ -128,3 +131,51 @@ def test_make_takes_numpy_integers_and_refuses_a_zero_image_size():
     assert env.reset().observation["front"].shape == (32, 32, 3)
     with pytest.raises(ValueError, match="image_size must be an integer of at least 8"):
         make("object/red_cube_in_bin", seed=0, image_size=0)
+
+
+def test_dmc_tasks_keep_dm_controls_task_reward_and_add_instruction_and_proprio():
+    from dm_control import manipulation
+
+    env = make("dmc/reach_site", seed=3)
+    reference = manipulation.load("reach_site_vision", seed=3)
+    ts, ts_ref = env.reset(), reference.reset()
+    assert set(ts.observation) == {"front", "proprio"}
+    assert ts.observation["front"].shape == (84, 84, 3) and ts.observation["front"].dtype == np.uint8
+    assert ts.observation["proprio"].shape == (24,) and env.action_spec().shape == (9,)
+    assert env.task.instruction == "move the hand to the red target"
+    np.testing.assert_array_equal(env.physics.data.qpos, reference.physics.data.qpos)   # the same layout
+    action = np.linspace(-0.5, 0.5, 9)
+    for _ in range(5):
+        ts, ts_ref = env.step(action), reference.step(action)
+        assert ts.reward == ts_ref.reward                      # dm_control's reward, unchanged
+    assert make("dmc/lift_brick", seed=0, image_size=32).reset().observation["front"].shape == (32, 32, 3)
+
+
+def test_dmc_success_is_ten_consecutive_steps_at_reward_0_9():
+    from tsmask_lite.envs.dmc import SuccessTracker
+
+    tracker = SuccessTracker()
+    assert not any(tracker.update(r) for r in [0.95] * 9 + [0.5] + [0.9] * 9)    # a dip restarts the count
+    assert tracker.update(0.9) and tracker.update(0.0), "once succeeded, an episode stays succeeded"
+    assert not SuccessTracker().update(None)
+
+
+@pytest.mark.parametrize("name, seeds", [("dmc/reach_site", range(4)), ("dmc/lift_brick", range(2))])
+def test_dmc_experts_solve_their_tasks(name, seeds):
+    from tsmask_lite.envs.dmc import make_dmc, run_dmc_expert
+
+    env = make_dmc(name, seed=0, render=False)       # the expert reads state only
+    for seed in seeds:
+        ok, steps, total = run_dmc_expert(env, seed)
+        assert ok and steps < 250 and total > 9, (name, seed, steps, total)
+
+
+def test_dmc_tasks_are_refused_where_the_pipeline_does_not_take_them_yet(tmp_path, capsys):
+    from tsmask_lite.pipeline.collect import main as collect_main
+    from tsmask_lite.pipeline.evaluate import evaluate
+
+    with pytest.raises(SystemExit):
+        collect_main(["--out", str(tmp_path / "d"), "--tasks", "dmc/lift_brick", "--episodes-per-task", "1"])
+    assert "no demonstration recording yet" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="no policy is trained for the dmc tasks"):
+        evaluate("unused.safetensors", ["dmc/reach_site"], 1)

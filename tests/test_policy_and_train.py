@@ -272,7 +272,8 @@ def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pa
     # every run evaluated twice (long tasks at 3 episodes, the others at 2), always at the same layouts
     assert len(calls) == 2 * 3 * 2 and {c[3] for c in calls} == {2000}
     assert {c[1]: c[2] for c in calls} == {tuple(list_tasks("long")): 3,
-                                           tuple(t for t in list_tasks() if not t.startswith("long/")): 2}
+                                           tuple(t for t in list_tasks() if t.split("/")[0] in
+                                                 ("spatial", "object", "goal")): 2}
     # seeds are taken in turn, so a sweep killed after seed 0 holds a complete paired set
     assert snapshots[2] == {"lambda_0": [0], "lambda_0.5": [0], "lambda_1": [0]}
     paired = results["paired"]["lambda_0-lambda_0.5"]

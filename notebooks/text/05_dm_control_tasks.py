@@ -58,7 +58,7 @@ from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.tokenizer import UniformActionTokenizer
 
 SAMPLE = Path("../data/sample")         # 12 shipped demonstrations, one per task
-print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, {len(list_tasks())} tasks")
+print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, {sum(len(list_tasks(s)) for s in SUITES)} LIBERO-mini tasks")
 
 # %% [markdown]
 # ## Step 1 · Every task, from both cameras

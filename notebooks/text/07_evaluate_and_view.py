@@ -87,7 +87,7 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}")
 # decode per chunk. Here a few; Step 2 reads the full evaluation.
 
 # %%
-tasks = ["object/red_cube_in_bin", "long/red_in_bin_then_blue_on_plate"] if FAST else list_tasks()
+tasks = ["object/red_cube_in_bin", "long/red_in_bin_then_blue_on_plate"] if FAST else [t for s in SUITES for t in list_tasks(s)]
 episodes = 1 if FAST else 5
 here = evaluate(SHIPPED, tasks, episodes, seed=123, parallel=episodes, rollouts=CACHE / "rollouts", progress=False)
 for name, rate in here["tasks"].items():

@@ -1,6 +1,8 @@
-"""LIBERO-mini task suites in dm-control: ``list_tasks()`` and ``make(name, seed=...)``.
+"""The course's tasks in dm-control: ``list_tasks()`` and ``make(name, seed=...)``.
 
-Four suites mirror LIBERO's (spatial, object, goal, long), three tasks each, named ``suite/task``.
+LIBERO-mini: four suites mirror LIBERO's (spatial, object, goal, long), three tasks each, named
+``suite/task`` (``SUITES``). After them, the ``dmc`` suite: dm_control's own Jaco-arm manipulation
+tasks with their own rewards (``envs/dmc.py``).
 """
 
 from __future__ import annotations
@@ -9,26 +11,35 @@ import numbers
 
 from dm_control import composer
 
+from tsmask_lite.envs.dmc import DMC_TASKS, make_dmc
 from tsmask_lite.envs.tasks import TASKS, PickPlaceTask
 
-SUITES = ("spatial", "object", "goal", "long")
+SUITES = ("spatial", "object", "goal", "long")          # LIBERO-mini
+DMC_SUITE = "dmc"
+DEFAULT_IMAGE_SIZE = {"libero_mini": 64, DMC_SUITE: 84}
 
 
 def list_tasks(suite: str | None = None) -> list[str]:
-    """All task names, or those of one suite."""
-    if suite is not None and suite not in SUITES:
-        raise ValueError(f"unknown suite {suite!r}; expected one of {SUITES}")
-    return [name for name in TASKS if suite is None or name.split("/")[0] == suite]
+    """All task names (LIBERO-mini's, then dm_control's), or those of one suite."""
+    if suite is not None and suite not in (*SUITES, DMC_SUITE):
+        raise ValueError(f"unknown suite {suite!r}; expected one of {(*SUITES, DMC_SUITE)}")
+    return [name for name in (*TASKS, *DMC_TASKS) if suite is None or name.split("/")[0] == suite]
 
 
-def make(name: str, seed: int | None = None, image_size: int = 64, pretty: bool = False) -> composer.Environment:
-    """The dm_control environment of task ``name``; ``env.task.instruction`` is its instruction."""
-    if name not in TASKS:
-        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASKS)}")
+def make(name: str, seed: int | None = None, image_size: int | None = None,
+         pretty: bool = False) -> composer.Environment:
+    """The dm_control environment of task ``name``; ``env.task.instruction`` is its instruction.
+    ``image_size`` defaults to 64 for LIBERO-mini and to dm_control's 84 for the ``dmc`` tasks."""
+    if name not in TASKS and name not in DMC_TASKS:
+        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(list_tasks())}")
     if seed is not None and not (isinstance(seed, numbers.Integral) and 0 <= seed < 2**32):
         raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
+    if image_size is None:
+        image_size = DEFAULT_IMAGE_SIZE[DMC_SUITE if name in DMC_TASKS else "libero_mini"]
     if not (isinstance(image_size, numbers.Integral) and image_size >= 8):
         raise ValueError(f"image_size must be an integer of at least 8 pixels, got {image_size!r}")
+    if name in DMC_TASKS:
+        return make_dmc(name, None if seed is None else int(seed), int(image_size))
     task = PickPlaceTask(TASKS[name], image_size=int(image_size), pretty=pretty)
     return composer.Environment(task, time_limit=TASKS[name].time_limit,
                                 random_state=None if seed is None else int(seed),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tsmask_lite.envs.dmc import run_dmc_expert
 from tsmask_lite.envs.props import CUBE_HALF
 from tsmask_lite.envs.tasks import MAX_STEP, PickPlaceTask
 
@@ -84,7 +85,11 @@ class ScriptedExpert:
 
 
 def run_expert(env, seed: int) -> tuple[bool, int]:
-    """One expert episode on ``env`` with layout seed ``seed``; returns (success, steps)."""
+    """One expert episode on ``env`` with layout seed ``seed``; returns (success, steps). A ``dmc``
+    task's expert is ``envs.dmc.DmcExpert``."""
+    if str(getattr(env.task, "spec_name", "")).startswith("dmc/"):
+        success, steps, _ = run_dmc_expert(env, seed)
+        return success, steps
     env.random_state.seed(seed)
     timestep = env.reset()
     expert = ScriptedExpert(env.task, np.random.default_rng(seed))

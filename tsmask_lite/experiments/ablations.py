@@ -98,10 +98,11 @@ def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episo
             policy = train(config, command=f"ablations {table} {variant} seed {seed}")
             row = {"seed": seed, **validation_metrics(policy, val_set, base.data.val_windows, seed=0)}
             if episodes_per_task:
-                from tsmask_lite.envs import list_tasks
+                from tsmask_lite.envs import SUITES, list_tasks
                 from tsmask_lite.pipeline.evaluate import evaluate
 
-                summary = evaluate(Path(config.out) / "policy.safetensors", list_tasks(), episodes_per_task, seed=seed,
+                tasks = [t for s in SUITES for t in list_tasks(s)]
+                summary = evaluate(Path(config.out) / "policy.safetensors", tasks, episodes_per_task, seed=seed,
                                    workers=workers, progress=False)
                 row.update(average_success=summary["average_success"], suites=summary["suites"])
             rows.append(row)

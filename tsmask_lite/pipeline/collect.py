@@ -209,11 +209,15 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("give --out DIR to collect demonstrations, or --expert-check")
     require_writable(parser, [args.json], [None if args.expert_check else args.out])   # before any episode runs
     configure_rendering()
-    from tsmask_lite.envs import list_tasks
-    tasks = args.tasks or list_tasks()
+    from tsmask_lite.envs import DMC_SUITE, SUITES, list_tasks
+    tasks = args.tasks or [t for s in SUITES for t in list_tasks(s)]        # default: LIBERO-mini
     unknown = [t for t in tasks if t not in list_tasks()]
     if unknown:
         parser.error(f"unknown task(s) {unknown}; valid tasks: {', '.join(list_tasks())}")
+    dmc = [t for t in tasks if t in list_tasks(DMC_SUITE)]
+    if dmc and not args.expert_check:
+        parser.error(f"the {DMC_SUITE} tasks {dmc} have experts (--expert-check) but no demonstration "
+                     "recording yet: their 9-D joint-velocity actions and single camera are not in the dataset format")
     if args.expert_check:
         results = expert_check(tasks, args.episodes_per_task, args.seed)
         for name, r in results["tasks"].items():

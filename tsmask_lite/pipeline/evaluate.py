@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from tsmask_lite.envs import SUITES, list_tasks, make
+from tsmask_lite.envs import DMC_SUITE, SUITES, list_tasks, make
 from tsmask_lite.envs.tasks import MAX_STEP
 from tsmask_lite.pipeline.collect import episode_seed
 from tsmask_lite.pipeline.policy import ChunkController, TSMaskPolicy
@@ -293,6 +293,9 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
     unknown = [t for t in tasks if t not in all_tasks]
     if unknown:
         raise ValueError(f"unknown task(s) {unknown}; valid tasks: {', '.join(all_tasks)}")
+    dmc = [t for t in tasks if t in list_tasks(DMC_SUITE)]
+    if dmc:
+        raise ValueError(f"no policy is trained for the {DMC_SUITE} tasks {dmc} yet; evaluate LIBERO-mini tasks")
     record = rollouts is not None or videos is not None
     policy, _ = TSMaskPolicy.load(checkpoint, **(decoding or {}))       # a bad file fails here, before any worker
     settings = {"num_iters": policy.num_iters, "execute": policy.execute, "greedy": policy.greedy,

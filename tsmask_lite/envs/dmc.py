@@ -1,0 +1,222 @@
+"""dm_control's own manipulation tasks (Kinova Jaco arm, three-finger hand) behind the course's interface.
+
+``dmc/reach_site``, ``dmc/lift_brick`` and ``dmc/place_brick`` are dm_control's ``*_vision`` tasks,
+built by dm_control's own constructors: its arena, arm, props, ``front_close`` camera and reward,
+which is passed through unchanged. What the course adds: an ``instruction`` per task, a
+``proprio`` observation, and a success test made from the reward, since dm_control defines none:
+**the reward at least 0.9 for 10 consecutive control steps** (``SUCCESS_REWARD``,
+``SUCCESS_STEPS``). The action is dm_control's: 6 arm joint velocities (rad/s) and 3 finger
+velocities, 9-D, every 0.04 s; an episode lasts 10 s (250 steps).
+
+Observations: ``front`` is dm_control's ``front_close`` camera (84 x 84 by default); ``proprio``
+(24-D) holds the arm joints' sine and cosine (12), their velocities (6), the finger positions (3)
+and the pinch site's position (3). The shadow-casting of the arena's light is switched off, which
+renders faster and changes nothing the reward reads.
+
+``DmcExpert`` solves the tasks from privileged state: inverse kinematics for the pinch site
+(``dm_control.utils.inverse_kinematics``), joint-velocity tracking of the solution, then the
+grasp, lift and place phases.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from dm_control import composer
+from dm_control import manipulation as _manipulation  # noqa: F401  (fills dm_control's task registry)
+from dm_control.composer.observation import observable
+from dm_control.manipulation.shared import registry, workspaces
+from dm_control.utils import inverse_kinematics, transformations
+
+SUCCESS_REWARD = 0.9
+SUCCESS_STEPS = 10
+TIME_LIMIT_S = 10.0
+
+
+@dataclass(frozen=True)
+class DmcTaskSpec:
+    """One dm_control task: its registry name, the course's instruction, and the expert's plan."""
+
+    registry_name: str
+    instruction: str
+    plan: str                 # "reach", "lift" or "place"
+    time_limit: float = TIME_LIMIT_S
+
+
+DMC_TASKS = {
+    "dmc/reach_site": DmcTaskSpec("reach_site_vision", "move the hand to the red target", "reach"),
+    "dmc/lift_brick": DmcTaskSpec("lift_brick_vision", "lift the brick", "lift"),
+    "dmc/place_brick": DmcTaskSpec("place_brick_vision", "put the brick on the one on the pedestal", "place"),
+}
+
+
+class SuccessTracker:
+    """Counts consecutive steps with reward >= ``SUCCESS_REWARD``; success once ``SUCCESS_STEPS`` in a row."""
+
+    def __init__(self) -> None:
+        self.streak = 0
+        self.succeeded = False
+
+    def update(self, reward: float | None) -> bool:
+        """Fold in one step's reward; returns whether the episode has succeeded by now."""
+        self.streak = self.streak + 1 if reward is not None and reward >= SUCCESS_REWARD else 0
+        self.succeeded |= self.streak >= SUCCESS_STEPS
+        return self.succeeded
+
+
+def _proprio(task) -> observable.Generic:
+    arm, hand = task.arm, task.hand
+
+    def read(physics) -> np.ndarray:
+        angles = physics.bind(arm.joints).qpos
+        return np.concatenate([np.sin(angles), np.cos(angles), physics.bind(arm.joints).qvel,
+                               physics.bind(hand.joints).qpos,
+                               physics.bind(hand.tool_center_point).xpos]).astype(np.float32)
+    return observable.Generic(read)
+
+
+def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True) -> composer.Environment:
+    """The dm_control environment of ``dmc/...`` task ``name``: dm_control's task and reward,
+    observations ``front`` and ``proprio`` (``render=False``: ``proprio`` only, for expert checks);
+    ``env.task.instruction`` is its instruction."""
+    spec = DMC_TASKS[name]
+    task = registry.get_constructor(spec.registry_name)()
+    for light in task.root_entity.mjcf_model.find_all("light"):
+        light.castshadow = False
+    observables = task.observables
+    for obs in observables.values():
+        obs.enabled = False
+    camera = task.task_observables.pop("front_close")
+    camera.configure(height=int(image_size), width=int(image_size), enabled=render)
+    if render:
+        task.task_observables["front"] = camera
+    proprio = _proprio(task)
+    proprio.enabled = True
+    task.task_observables["proprio"] = proprio
+    task.instruction = spec.instruction
+    task.spec_name = name
+    return composer.Environment(task, time_limit=spec.time_limit, random_state=seed,
+                                strip_singleton_obs_buffer_dim=True, raise_exception_on_physics_error=True)
+
+
+class DmcExpert:
+    """``act(physics)`` gives the next 9-D action; phases follow the task's plan.
+
+    Every step solves inverse kinematics for a pinch-site goal (hand pointing down, turned to the
+    brick's yaw) at most 5 cm from where the hand is, and commands the arm joints' velocities
+    towards the solution (clipped to the actuators' range). Fingers open at -5 and close at +5.
+    A brick that drops out of the hand is grasped again.
+    """
+
+    GRASP_Z = 0.012          # pinch site above the brick's base when grasping (mid-height of a Duplo)
+    REST_Z = 0.02            # the held brick's base above the target site when it is let go
+    GAIN, MAX_STEP = 8.0, 0.05
+
+    def __init__(self, env: composer.Environment) -> None:
+        self.env = env
+        self.task = env.task
+        self.plan = DMC_TASKS[env.task.spec_name].plan
+        self.phase, self.since, self.steps = "above", 0, 0
+        self.joints = [j.full_identifier for j in self.task.arm.joints]
+        self.site = self.task.hand.tool_center_point.full_identifier
+        spec = env.action_spec()
+        self.low, self.high = spec.minimum, spec.maximum
+        self.quat = np.array(workspaces.DOWN_QUATERNION)
+        self.anchor = np.zeros(3)
+        self.aim_pending = True               # turn the hand to the brick when an approach starts
+
+    # dm_control's tasks keep their props and targets in private attributes; the expert reads them
+    # (privileged state), the policy never does
+    def _prop(self, physics) -> tuple[np.ndarray, np.ndarray]:
+        position, quaternion = self.task._prop.get_pose(physics)
+        return np.asarray(position, dtype=np.float64), np.asarray(quaternion, dtype=np.float64)
+
+    def _target(self, physics) -> np.ndarray:
+        if self.plan == "reach":
+            return physics.bind(self.task._target).xpos.copy()
+        return physics.bind(self.task._pedestal.target_site).xpos.copy()
+
+    def _aim(self, physics) -> None:
+        """Turn the hand to the brick's yaw, pointing down."""
+        yaw = transformations.quat_to_euler(self._prop(physics)[1])[2]
+        self.quat = transformations.quat_mul(transformations.euler_to_quat([0, 0, yaw]),
+                                             np.array(workspaces.DOWN_QUATERNION))
+
+    def _arm(self, physics, goal: np.ndarray, quat: np.ndarray | None) -> np.ndarray:
+        tcp = physics.bind(self.task.hand.tool_center_point).xpos
+        delta = goal - tcp
+        if np.linalg.norm(delta) > self.MAX_STEP:
+            goal = tcp + delta * self.MAX_STEP / np.linalg.norm(delta)
+        solution = inverse_kinematics.qpos_from_site_pose(physics, self.site, target_pos=goal, target_quat=quat,
+                                                          joint_names=self.joints, max_steps=50)
+        qpos = physics.bind(self.task.arm.joints)
+        index = physics.model.jnt_qposadr[[physics.model.name2id(j, "joint") for j in self.joints]]
+        return np.clip(self.GAIN * (solution.qpos[index] - qpos.qpos), self.low[:6], self.high[:6])
+
+    def _go(self, phase: str) -> None:
+        self.phase, self.since = phase, self.steps
+        self.aim_pending |= phase == "above"
+
+    def act(self, physics) -> np.ndarray:
+        """The next action: 6 joint velocities, 3 finger velocities."""
+        self.steps += 1
+        tcp = physics.bind(self.task.hand.tool_center_point).xpos.copy()
+        if self.plan == "reach":
+            return np.concatenate([self._arm(physics, self._target(physics), None), np.full(3, -5.0)])
+        brick = self._prop(physics)[0]
+        held = self.phase in ("lift", "carry", "lower")
+        if held and tcp[2] - brick[2] > 0.05:                      # dropped: grasp again
+            self._go("above")
+        fingers = -5.0
+        if self.phase == "above":
+            if self.aim_pending:
+                self._aim(physics)
+                self.aim_pending = False
+            goal = brick + [0, 0, 0.10]
+            if np.linalg.norm(tcp - goal) < 0.01:
+                self._go("down")
+        if self.phase == "down":
+            goal = brick + [0, 0, self.GRASP_Z]
+            if np.linalg.norm(tcp - goal) < 0.008 or self.steps - self.since > 40:
+                self._go("close")
+        if self.phase == "close":
+            goal, fingers = tcp, 5.0
+            if self.steps - self.since > 25:
+                self._go("lift" if self.plan == "lift" else "carry")
+                self.anchor = tcp.copy()
+        if self.phase == "lift":
+            goal, fingers = self.anchor + [0, 0, 0.4], 5.0
+        if self.phase in ("carry", "lower"):
+            obj = physics.bind(self.task._prop_frame).xpos
+            target = self._target(physics)
+            rise = 0.08 if self.phase == "carry" else self.REST_Z
+            goal, fingers = tcp + (target - obj) + [0, 0, rise], 5.0
+            if self.phase == "carry" and np.linalg.norm(obj - target - [0, 0, rise]) < 0.01:
+                self._go("lower")
+            elif self.phase == "lower" and ((np.linalg.norm((obj - target)[:2]) < 0.004
+                                             and abs(obj[2] - target[2] - rise) < 0.006)
+                                            or self.steps - self.since > 40):
+                self._go("open")
+        if self.phase == "open":
+            goal, fingers = tcp, -5.0
+            if self.steps - self.since > 15:
+                self._go("away")
+        if self.phase == "away":
+            goal = self._target(physics) + [0, 0, 0.25]
+        return np.concatenate([self._arm(physics, goal, self.quat), np.full(3, fingers)])
+
+
+def run_dmc_expert(env: composer.Environment, seed: int) -> tuple[bool, int, float]:
+    """One expert episode at layout seed ``seed``: (success, steps, episode return). The episode
+    ends at success, as evaluation's do, or at the time limit."""
+    env.random_state.seed(seed)
+    timestep = env.reset()
+    expert, tracker = DmcExpert(env), SuccessTracker()
+    steps, total = 0, 0.0
+    while not timestep.last() and not tracker.succeeded:
+        timestep = env.step(expert.act(env.physics))
+        steps += 1
+        total += timestep.reward or 0.0
+        tracker.update(timestep.reward)
+    return tracker.succeeded, steps, total
