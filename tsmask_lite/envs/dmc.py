@@ -112,6 +112,7 @@ class DmcExpert:
     GRASP_Z = 0.012          # pinch site above the brick's base when grasping (mid-height of a Duplo)
     REST_Z = 0.02            # the held brick's base above the target site when it is let go
     GAIN, MAX_STEP = 8.0, 0.05
+    CARRY_STEP = 0.02        # the held brick moves in smaller steps (a fast swing shakes it loose)
 
     def __init__(self, env: composer.Environment) -> None:
         self.env = env
@@ -143,11 +144,11 @@ class DmcExpert:
         self.quat = transformations.quat_mul(transformations.euler_to_quat([0, 0, yaw]),
                                              np.array(workspaces.DOWN_QUATERNION))
 
-    def _arm(self, physics, goal: np.ndarray, quat: np.ndarray | None) -> np.ndarray:
+    def _arm(self, physics, goal: np.ndarray, quat: np.ndarray | None, max_step: float | None = None) -> np.ndarray:
         tcp = physics.bind(self.task.hand.tool_center_point).xpos
-        delta = goal - tcp
-        if np.linalg.norm(delta) > self.MAX_STEP:
-            goal = tcp + delta * self.MAX_STEP / np.linalg.norm(delta)
+        delta, max_step = goal - tcp, max_step or self.MAX_STEP
+        if np.linalg.norm(delta) > max_step:
+            goal = tcp + delta * max_step / np.linalg.norm(delta)
         solution = inverse_kinematics.qpos_from_site_pose(physics, self.site, target_pos=goal, target_quat=quat,
                                                           joint_names=self.joints, max_steps=50)
         qpos = physics.bind(self.task.arm.joints)
@@ -168,7 +169,7 @@ class DmcExpert:
         held = self.phase in ("lift", "carry", "lower")
         if held and tcp[2] - brick[2] > 0.05:                      # dropped: grasp again
             self._go("above")
-        fingers = -5.0
+        fingers, max_step = -5.0, None
         if self.phase == "above":
             if self.aim_pending:
                 self._aim(physics)
@@ -180,6 +181,7 @@ class DmcExpert:
             goal = brick + [0, 0, self.GRASP_Z]
             if np.linalg.norm(tcp - goal) < 0.008 or self.steps - self.since > 40:
                 self._go("close")
+
         if self.phase == "close":
             goal, fingers = tcp, 5.0
             if self.steps - self.since > 25:
@@ -191,7 +193,9 @@ class DmcExpert:
             obj = physics.bind(self.task._prop_frame).xpos
             target = self._target(physics)
             rise = 0.08 if self.phase == "carry" else self.REST_Z
-            goal, fingers = tcp + (target - obj) + [0, 0, rise], 5.0
+            goal, fingers, max_step = tcp + (target - obj) + [0, 0, rise], 5.0, self.CARRY_STEP
+            if self.phase == "carry" and obj[2] < target[2] + 0.06:        # up first, then across
+                goal = tcp + [0, 0, self.CARRY_STEP]
             if self.phase == "carry" and np.linalg.norm(obj - target - [0, 0, rise]) < 0.01:
                 self._go("lower")
             elif self.phase == "lower" and ((np.linalg.norm((obj - target)[:2]) < 0.004
@@ -204,7 +208,7 @@ class DmcExpert:
                 self._go("away")
         if self.phase == "away":
             goal = self._target(physics) + [0, 0, 0.25]
-        return np.concatenate([self._arm(physics, goal, self.quat), np.full(3, fingers)])
+        return np.concatenate([self._arm(physics, goal, self.quat, max_step), np.full(3, fingers)])
 
 
 def run_dmc_expert(env: composer.Environment, seed: int) -> tuple[bool, int, float]:
