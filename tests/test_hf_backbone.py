@@ -1,5 +1,8 @@
 """The Hugging Face causal-LM backbone, on a tiny randomly initialised Qwen2 (nothing downloaded)."""
 
+import math
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -10,11 +13,11 @@ from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel
 
 
-def tiny_qwen2():
+def tiny_qwen2(vocab_size=64):
     from transformers import Qwen2Config, Qwen2ForCausalLM
 
     torch.manual_seed(0)
-    config = Qwen2Config(vocab_size=64, hidden_size=32, intermediate_size=64, num_hidden_layers=2,
+    config = Qwen2Config(vocab_size=vocab_size, hidden_size=32, intermediate_size=64, num_hidden_layers=2,
                          num_attention_heads=4, num_key_value_heads=2, max_position_embeddings=64)
     return Qwen2ForCausalLM(config)
 
@@ -65,3 +68,52 @@ def test_from_pretrained_reads_safetensors_and_never_pickled_weights(tmp_path):
     torch.save(model.state_dict(), tmp_path / "pickled" / "pytorch_model.bin")     # pickled weights only
     with pytest.raises(OSError):
         HFCausalLMBackbone.from_pretrained(str(tmp_path / "pickled"))
+
+
+def tiny_qwen2_folder(folder):
+    """A tiny random Qwen2 and a Qwen2 tokenizer (byte-level BPE trained on the sample data's
+    instructions), saved the way a Hugging Face model folder is, safetensors weights included."""
+    import json
+
+    from tokenizers import ByteLevelBPETokenizer
+    from transformers import Qwen2Tokenizer
+
+    texts = json.loads((Path("data/sample") / "manifest.json").read_text())["instructions"]
+    bpe = ByteLevelBPETokenizer()
+    bpe.train_from_iterator(texts, vocab_size=300, min_frequency=1, special_tokens=["<|endoftext|>"])
+    folder.mkdir(parents=True)
+    bpe.save_model(str(folder))
+    Qwen2Tokenizer(vocab=str(folder / "vocab.json"), merges=str(folder / "merges.txt")).save_pretrained(folder)
+    tiny_qwen2(vocab_size=320).save_pretrained(folder, safe_serialization=True)
+    return folder
+
+
+def test_training_on_a_hugging_face_backbone_saves_loads_and_evaluates(tmp_path):
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from tsmask_lite.instruction import InstructionTable
+    from tsmask_lite.pipeline.config import TrainConfig
+    from tsmask_lite.pipeline.evaluate import evaluate
+    from tsmask_lite.pipeline.policy import TSMaskPolicy
+    from tsmask_lite.pipeline.train import read_log, train
+
+    folder = tiny_qwen2_folder(tmp_path / "qwen2")
+    config = TrainConfig().override(data="data/sample", out=str(tmp_path / "run"), steps=3, batch_size=4,
+                                    warmup_steps=1, width=32, num_heads=4, channels=8, num_action_queries=2,
+                                    val_episodes_per_task=0, log_every=1, checkpoint_every=3, num_iters=2,
+                                    threads=1, backbone=f"hf:{folder}", lm_trainable_layers=1, execute=4)
+    policy = train(config, progress=False)
+    lm = policy.model.backbone.lm
+    frozen = [n for n, p in lm.named_parameters() if not p.requires_grad]
+    assert frozen and any(p.requires_grad for p in lm.model.layers[-1].parameters())
+    assert not any(p.requires_grad for p in lm.model.layers[0].parameters()), "all but the last layer frozen"
+    assert all(math.isfinite(r["loss"]) for r in read_log(tmp_path / "run" / "log.jsonl"))
+    loaded, meta = TSMaskPolicy.load(tmp_path / "run" / "policy.safetensors")     # no tokenizer or LM files needed
+    assert meta["backbone"] == "hf" and isinstance(loaded.words, InstructionTable)
+    for name, value in loaded.model.state_dict().items():
+        torch.testing.assert_close(value, policy.model.state_dict()[name], rtol=0, atol=0)
+    summary = evaluate(tmp_path / "run" / "policy.safetensors", ["object/red_cube_in_bin"], 1, progress=False)
+    assert summary["episodes"] == 1 and 0 <= summary["average_success"] <= 1
+    with pytest.raises(ValueError, match="not in this policy's table"):
+        loaded.words.encode(["stack the purple cube"])

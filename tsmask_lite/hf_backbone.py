@@ -25,7 +25,9 @@ class HFCausalLMBackbone(nn.Module):
 
     def __init__(self, lm: nn.Module, cameras: tuple[str, ...] = ("front", "wrist"), image_size: int = 64,
                  image_grid: int = 2, channels: int = 32, proprio_dim: int = 0, num_action_queries: int = 4,
-                 max_words: int = 16) -> None:
+                 max_words: int = 16, **image_options) -> None:
+        """``image_options``: other ``VLMConfig`` fields of the image and proprioception encoders
+        (``film``, ``pooling``, ``conv_norm``, ``proprio_mean``, ...)."""
         super().__init__()
         self.lm = lm
         width = lm.config.hidden_size
@@ -33,7 +35,7 @@ class HFCausalLMBackbone(nn.Module):
         self.config = VLMConfig(vocab_size=lm.config.vocab_size, max_words=max_words, cameras=tuple(cameras),
                                 image_size=image_size, image_grid=image_grid, channels=channels,
                                 proprio_dim=proprio_dim, width=width, num_layers=self.num_layers,
-                                num_action_queries=num_action_queries)
+                                num_action_queries=num_action_queries, **image_options)
         self.image_encoder = TwinImageEncoder(self.config) if cameras else None
         self.proprio_proj = ProprioEncoder(self.config) if proprio_dim else None
         self.action_queries = nn.Parameter(torch.randn(num_action_queries, width) * 0.02)
@@ -51,6 +53,37 @@ class HFCausalLMBackbone(nn.Module):
 
         return cls(AutoModelForCausalLM.from_pretrained(name, torch_dtype=torch.float32, use_safetensors=True),
                    **kwargs)
+
+    def header(self) -> dict:
+        """What a checkpoint needs to rebuild this backbone without the pretrained files: the LM's
+        architecture (its config; the weights are in the checkpoint's tensors)."""
+        return {"backbone": "hf", "lm_config": self.lm.config.to_dict()}
+
+    @classmethod
+    def from_header(cls, header: dict) -> HFCausalLMBackbone:
+        """The backbone a checkpoint header describes, randomly initialised (load the state dict next)."""
+        from transformers import AutoConfig, AutoModelForCausalLM
+
+        lm_config = dict(header["lm_config"])
+        config = AutoConfig.for_model(lm_config.pop("model_type"), **lm_config)
+        vlm = VLMConfig.from_dict(header["vlm"])
+        options = {k: getattr(vlm, k) for k in ("film", "keypoints", "pooling", "conv_norm", "proprio_mean",
+                                                "proprio_std", "dropout")}
+        return cls(AutoModelForCausalLM.from_config(config, torch_dtype=torch.float32), cameras=vlm.cameras,
+                   image_size=vlm.image_size, image_grid=vlm.image_grid, channels=vlm.channels,
+                   proprio_dim=vlm.proprio_dim, num_action_queries=vlm.num_action_queries,
+                   max_words=vlm.max_words, **options)
+
+    def freeze_lm(self, trainable_layers: int = 0) -> None:
+        """Freeze the LM's weights except its last ``trainable_layers`` decoder layers (and, with
+        any, its final norm); the image encoder, projections and Action Queries stay trainable."""
+        for param in self.lm.parameters():
+            param.requires_grad_(False)
+        if trainable_layers:
+            decoder = self.lm.get_decoder()
+            for module in (*decoder.layers[-trainable_layers:], decoder.norm):
+                for param in module.parameters():
+                    param.requires_grad_(True)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> BackboneOutput:
         """Same batch keys as ``LiteVLM``; returns every LM layer's states."""

@@ -86,3 +86,62 @@ class WordTokenizer:
         if missing:
             raise ValueError(f"tokenizer data lack field(s) {missing}")
         return cls(data["words"], max_len=int(data["max_len"]))
+
+
+class InstructionTable:
+    """A pretrained backbone's token ids for a closed set of instructions, as a tokenizer.
+
+    The paper tokenizes instructions with its LM's own tokenizer (Qwen2.5's). The course's
+    instructions are a closed set (one per task), so a policy on a Hugging Face backbone stores
+    each instruction's ids, computed once by that tokenizer, and needs no tokenizer files at run
+    time. ``encode`` has ``WordTokenizer``'s interface: ids right-padded to ``max_len`` with
+    ``pad_id`` and the padding mask; an instruction outside the table is an error naming it.
+    """
+
+    kind = "table"
+
+    def __init__(self, ids: dict[str, Sequence[int]], pad_id: int, max_len: int) -> None:
+        if not ids:
+            raise ValueError("the instruction table is empty")
+        empty = sorted(text for text, v in ids.items() if len(v) == 0)
+        if empty:
+            raise ValueError(f"the tokenizer gave no tokens for {empty}")
+        longest = max(len(v) for v in ids.values())
+        if longest > max_len:
+            raise ValueError(f"an instruction has {longest} tokens, more than max_len = {max_len}")
+        self.ids = {text: [int(i) for i in v] for text, v in ids.items()}
+        self.pad_id, self.max_len = int(pad_id), int(max_len)
+
+    @classmethod
+    def from_tokenizer(cls, tokenizer: Any, texts: Iterable[str]) -> InstructionTable:
+        """Each text's ids from a Hugging Face tokenizer (no special tokens added)."""
+        ids = {text: tokenizer(text, add_special_tokens=False)["input_ids"] for text in sorted(set(texts))}
+        pad = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
+        if pad is None:
+            raise ValueError("the tokenizer has neither a padding nor an end-of-text token to pad with")
+        return cls(ids, pad, max(len(v) for v in ids.values()))
+
+    def encode(self, texts: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ids (batch, max_len) int64 and padding mask (batch, max_len) bool, True at padding."""
+        if isinstance(texts, str):
+            raise TypeError("encode takes a list of instructions, not one str")
+        unknown = sorted({t for t in texts if t not in self.ids})
+        if unknown:
+            raise ValueError(f"instruction(s) {unknown} are not in this policy's table; it knows {sorted(self.ids)}")
+        ids = torch.full((len(texts), self.max_len), self.pad_id, dtype=torch.long)
+        padding = torch.ones(len(texts), self.max_len, dtype=torch.bool)
+        for row, text in enumerate(texts):
+            n = len(self.ids[text])
+            ids[row, :n], padding[row, :n] = torch.tensor(self.ids[text]), False
+        return ids, padding
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, JSON-serialisable form (it travels with checkpoints)."""
+        return {"kind": self.kind, "ids": self.ids, "pad_id": self.pad_id, "max_len": self.max_len}
+
+
+def instruction_tokenizer_from_dict(data: dict[str, Any]) -> WordTokenizer | InstructionTable:
+    """The tokenizer a checkpoint stored: an ``InstructionTable`` (``kind`` "table") or a ``WordTokenizer``."""
+    if data.get("kind") == InstructionTable.kind:
+        return InstructionTable(data["ids"], data["pad_id"], data["max_len"])
+    return WordTokenizer.from_dict(data)

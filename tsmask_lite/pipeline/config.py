@@ -80,6 +80,8 @@ class ModelConfig:
     conv_norm: bool = _default_of(VLMConfig, "conv_norm")
     layer_aligned: bool = _default_of(ExpertConfig, "layer_aligned")
     aq_summary: bool = True           # course-scale: every action token gets a read-out of the AQ stream
+    backbone: str = "lite"            # "lite" (trained from scratch) or "hf:PATH", a Hugging Face causal LM
+    lm_trainable_layers: int = 0      # with "hf:...": the LM's last layers trained (0: the LM stays frozen)
 
 
 @dataclass
@@ -170,6 +172,12 @@ class TrainConfig:
             raise ValueError(f"execute must lie in [1, T = {self.model.T}], got {self.decoding.execute}")
         if not self.decoding.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.decoding.temperature}")
+        if self.model.backbone != "lite" and not (self.model.backbone.startswith("hf:") and len(self.model.backbone) > 3):
+            raise ValueError(f"backbone must be 'lite' or 'hf:PATH' (a Hugging Face causal LM), got {self.model.backbone!r}")
+        if self.model.backbone != "lite" and self.model.head != "tsmask":
+            raise ValueError("a Hugging Face backbone is wired to the TS-Mask expert only")
+        if self.model.lm_trainable_layers < 0:
+            raise ValueError(f"lm_trainable_layers must be at least 0, got {self.model.lm_trainable_layers}")
         if self.model.head not in HEADS:
             raise ValueError(f"head must be one of {', '.join(HEADS)}, got {self.model.head!r}")
         parse_task_weights(self.data.task_weights)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tsmask_lite.instruction import WordTokenizer
+from tsmask_lite.instruction import InstructionTable, WordTokenizer
 from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
 
 SCHEMA_VERSION = 1
@@ -105,6 +105,12 @@ class DemonstrationDataset(torch.utils.data.Dataset):
             np.concatenate([ep["actions"] for ep in self.episodes]).astype(np.float32)).astype(np.float32)
         ids, pad = self.words.encode([str(ep["instruction"]) for ep in self.episodes])
         self.instruction_ids, self.instruction_padding = ids, pad
+
+    def use_instruction_tokenizer(self, words: WordTokenizer | InstructionTable) -> None:
+        """Encode the instructions with ``words`` instead of the manifest's word vocabulary (a
+        pretrained backbone reads its own tokenizer's ids)."""
+        self.words = words
+        self.instruction_ids, self.instruction_padding = words.encode([str(ep["instruction"]) for ep in self.episodes])
 
     def __len__(self) -> int:
         return len(self.actions)

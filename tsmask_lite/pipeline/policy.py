@@ -25,7 +25,8 @@ from torch import nn
 
 from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.heads import action_model_from_header
-from tsmask_lite.instruction import WordTokenizer
+from tsmask_lite.hf_backbone import HFCausalLMBackbone
+from tsmask_lite.instruction import InstructionTable, WordTokenizer, instruction_tokenizer_from_dict
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
 from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
@@ -49,7 +50,7 @@ class TSMaskPolicy:
     loaded and evaluated the same way.
     """
 
-    def __init__(self, model: nn.Module, normalizer: ActionNormalizer, words: WordTokenizer,
+    def __init__(self, model: nn.Module, normalizer: ActionNormalizer, words: WordTokenizer | InstructionTable,
                  num_iters: int = 8, execute: int = 4, greedy: bool = False, temperature: float = 1.0) -> None:
         T, D = model.T, model.D
         if normalizer.dim != D:
@@ -111,7 +112,9 @@ class TSMaskPolicy:
     def save(self, path: str | Path, training: Mapping[str, Any] | None = None) -> Path:
         """Write weights (safetensors) and a JSON header: configs, normaliser, vocabulary, decoding,
         code version and ``training`` information (config, steps, wall time)."""
-        metadata = {"kind": "tsmask_policy", "vlm": self.model.backbone.config.to_dict(), **self.model.header(),
+        backbone = self.model.backbone
+        metadata = {"kind": "tsmask_policy", "vlm": backbone.config.to_dict(), **self.model.header(),
+                    **(backbone.header() if isinstance(backbone, HFCausalLMBackbone) else {}),
                     "normalizer": self.normalizer.to_dict(),
                     "words": self.words.to_dict(),
                     "decoding": {"num_iters": self.num_iters, "execute": self.execute, "greedy": self.greedy,
@@ -127,10 +130,11 @@ class TSMaskPolicy:
         if meta.get("kind") != "tsmask_policy":
             raise ValueError(f"checkpoint {path} is not a TS-Mask policy (kind {meta.get('kind')!r})")
         try:
-            vlm = VLMConfig.from_dict(meta["vlm"])
-            model = action_model_from_header(LiteVLM(vlm), meta)
+            backbone = (HFCausalLMBackbone.from_header(meta) if meta.get("backbone") == "hf"
+                        else LiteVLM(VLMConfig.from_dict(meta["vlm"])))
+            model = action_model_from_header(backbone, meta)
             model.load_state_dict(state)
-            words = WordTokenizer.from_dict(meta["words"])
+            words = instruction_tokenizer_from_dict(meta["words"])
             normalizer = ActionNormalizer.from_dict(meta["normalizer"])
         except (KeyError, TypeError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint {path} does not match this code's TS-Mask policy: {exc}") from exc

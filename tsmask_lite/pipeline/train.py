@@ -42,8 +42,11 @@ import torch
 import torch.distributed as dist
 from tqdm.auto import tqdm
 
-from tsmask_lite.action_expert import ExpertConfig
+from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.baselines import BaselineModel, HeadConfig
+from tsmask_lite.hf_backbone import HFCausalLMBackbone
+from tsmask_lite.instruction import InstructionTable
+from tsmask_lite.model import TSMaskModel
 from tsmask_lite.pipeline.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
 from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.pipeline.policy import CAMERAS, TSMaskPolicy, build_model
@@ -129,6 +132,8 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
                     conv_norm=m.conv_norm,
                     proprio_mean=tuple(proprio_mean), proprio_std=tuple(proprio_std))
     D = dataset.actions.shape[1]
+    if m.backbone.startswith("hf:"):
+        return _hf_policy(config, dataset, vlm)
     if m.head == "tsmask":
         expert = ExpertConfig(T=m.T, D=D, width=m.width, num_heads=m.num_heads, num_layers=m.num_layers,
                               cond_width=m.width, layer_aligned=m.layer_aligned, aq_summary=m.aq_summary,
@@ -141,6 +146,30 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
 
 
 @torch.no_grad()
+def _hf_policy(config: TrainConfig, dataset: DemonstrationDataset, vlm: VLMConfig) -> TSMaskPolicy:
+    """The TS-Mask expert on a Hugging Face causal LM read from ``config.model.backbone`` ("hf:PATH",
+    weights and tokenizer, safetensors only): the instructions become the LM tokenizer's ids
+    (``InstructionTable``, also applied to ``dataset``), the LM is frozen but for its last
+    ``lm_trainable_layers`` layers."""
+    from transformers import AutoTokenizer
+
+    m, path = config.model, config.model.backbone[3:]
+    words = InstructionTable.from_tokenizer(AutoTokenizer.from_pretrained(path), dataset.manifest["instructions"])
+    options = {k: getattr(vlm, k) for k in ("film", "keypoints", "pooling", "conv_norm", "proprio_mean", "proprio_std")}
+    backbone = HFCausalLMBackbone.from_pretrained(path, cameras=vlm.cameras, image_size=vlm.image_size,
+                                                  image_grid=vlm.image_grid, channels=vlm.channels,
+                                                  proprio_dim=vlm.proprio_dim, num_action_queries=vlm.num_action_queries,
+                                                  max_words=words.max_len, **options)
+    backbone.freeze_lm(m.lm_trainable_layers)
+    expert = ExpertConfig(T=m.T, D=dataset.actions.shape[1], width=m.width, num_heads=m.num_heads,
+                          num_layers=backbone.num_layers, cond_width=backbone.width, layer_aligned=m.layer_aligned,
+                          aq_summary=m.aq_summary, aux_regression=config.loss.aux_weight > 0,
+                          num_aq=len(backbone.aq_index))
+    dataset.use_instruction_tokenizer(words)
+    return TSMaskPolicy(TSMaskModel(backbone, ActionExpert(expert)), dataset.normalizer, words,
+                        **dataclasses.asdict(config.decoding))
+
+
 def validation_metrics(policy: TSMaskPolicy, dataset: DemonstrationDataset, windows: int, seed: int = 0) -> dict:
     """Greedy ReMask decoding (temperature 1, whatever the policy's sampling settings) on held-out
     windows: action MAE in normalised units, exact tokens and tokens within 2 bins, over valid
@@ -293,8 +322,9 @@ def parameter_checksums(model: torch.nn.Module, world: int) -> list[float]:
 
 def make_optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.AdamW:
     """AdamW with weight decay on matrices only, not on norms, biases and embeddings."""
-    decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and "embedding" not in n]
-    no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "embedding" not in n)]
+    trained = [(n, p) for n, p in model.named_parameters() if p.requires_grad]      # a frozen LM's are not
+    decay = [p for n, p in trained if p.dim() >= 2 and "embedding" not in n]
+    no_decay = [p for n, p in trained if not (p.dim() >= 2 and "embedding" not in n)]
     return torch.optim.AdamW([{"params": decay, "weight_decay": config.optim.weight_decay},
                               {"params": no_decay, "weight_decay": 0.0}], lr=config.optim.lr, betas=(0.9, 0.99),
                              foreach=True)
