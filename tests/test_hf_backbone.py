@@ -102,7 +102,8 @@ def test_training_on_a_hugging_face_backbone_saves_loads_and_evaluates(tmp_path)
     config = TrainConfig().override(data="data/sample", out=str(tmp_path / "run"), steps=3, batch_size=4,
                                     warmup_steps=1, width=32, num_heads=4, channels=8, num_action_queries=2,
                                     val_episodes_per_task=0, log_every=1, checkpoint_every=3, num_iters=2,
-                                    threads=1, backbone=f"hf:{folder}", lm_trainable_layers=1, execute=4)
+                                    threads=1, backbone=f"hf:{folder}", lm_trainable_layers=1, execute=4,
+                                    aq_readout=False)
     policy = train(config, progress=False)
     lm = policy.model.backbone.lm
     frozen = [n for n, p in lm.named_parameters() if not p.requires_grad]
@@ -117,3 +118,7 @@ def test_training_on_a_hugging_face_backbone_saves_loads_and_evaluates(tmp_path)
     assert summary["episodes"] == 1 and 0 <= summary["average_success"] <= 1
     with pytest.raises(ValueError, match="not in this policy's table"):
         loaded.words.encode(["stack the purple cube"])
+    with pytest.raises(ValueError, match="aq_readout belongs to the lite VLM"):
+        config.override(aq_readout=True).validate()
+    with pytest.raises(ValueError, match="backbone must be 'lite' or 'hf:PATH'"):
+        config.override(backbone="qwen").validate()

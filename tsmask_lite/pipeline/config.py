@@ -176,6 +176,8 @@ class TrainConfig:
             raise ValueError(f"backbone must be 'lite' or 'hf:PATH' (a Hugging Face causal LM), got {self.model.backbone!r}")
         if self.model.backbone != "lite" and self.model.head != "tsmask":
             raise ValueError("a Hugging Face backbone is wired to the TS-Mask expert only")
+        if self.model.backbone != "lite" and self.model.aq_readout:
+            raise ValueError("aq_readout belongs to the lite VLM; give --aq-readout false with a Hugging Face backbone")
         if self.model.lm_trainable_layers < 0:
             raise ValueError(f"lm_trainable_layers must be at least 0, got {self.model.lm_trainable_layers}")
         if self.model.head not in HEADS:
