@@ -31,14 +31,16 @@ from tsmask_lite.utils.runtime import configure_rendering
 
 
 def expert_check(tasks: list[str], episodes: int, seed: int) -> dict:
-    """Success rate and mean episode length of each task's expert over ``episodes`` seeds."""
+    """Success rate and mean episode length of each task's expert over ``episodes`` seeds (the
+    ``dmc`` tasks' experts read state only, so their camera is not rendered)."""
     from tsmask_lite.envs import make
+    from tsmask_lite.envs.dmc import DMC_TASKS, make_dmc
     from tsmask_lite.envs.experts import run_expert
 
     results = {}
     start = time.perf_counter()
     for name in tasks:
-        env = make(name, seed=seed)
+        env = make_dmc(name, seed=seed, render=False) if name in DMC_TASKS else make(name, seed=seed)
         outcomes = [run_expert(env, seed + k) for k in tqdm(range(episodes), desc=name, leave=False)]
         results[name] = {"success_rate": sum(ok for ok, _ in outcomes) / episodes, "episodes": episodes,
                          "mean_steps": sum(n for _, n in outcomes) / episodes,
