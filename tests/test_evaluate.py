@@ -151,6 +151,8 @@ def test_stage_confusion_is_a_later_cube_left_at_an_earlier_stage_goal():
     assert not stage_confusion(done)
     in_the_bin = dict(second, done=False, distance_to_goal_m=0.2, nearest_earlier_goal_m=0.02)
     assert stage_confusion({"stages": [first, in_the_bin], "other_cubes_moved": []})
+    beside_its_goal = dict(in_the_bin, distance_to_goal_m=0.04)      # both goals close: a placing miss
+    assert not stage_confusion({"stages": [first, beside_its_goal], "other_cubes_moved": []})
     never_lifted = dict(in_the_bin, ever_lifted=False)         # knocked there, not carried there
     assert not stage_confusion({"stages": [first, never_lifted], "other_cubes_moved": []})
 

@@ -260,8 +260,11 @@ def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pa
         calls.append((Path(checkpoint).parent.name, tuple(tasks), episodes, seed))
         # a rate that differs by run, so the pairing has something to subtract
         rate = 0.5 + 0.1 * ("lam0_" in str(checkpoint)) + 0.05 * int(Path(checkpoint).parent.name[-1])
+        confused = {"stages": [{"done": True, "ever_lifted": True, "nearest_earlier_goal_m": None, "distance_to_goal_m": 0},
+                               {"done": False, "ever_lifted": True, "nearest_earlier_goal_m": 0.01,
+                                "distance_to_goal_m": 0.2}], "other_cubes_moved": []}
         return {"tasks": {t: rate for t in tasks}, "failed_seeds": {t: [] for t in tasks},
-                "stage_confusions": {t: 1 for t in tasks}}
+                "failures": {t: [confused] for t in tasks}}
 
     monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
     base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)

@@ -121,29 +121,36 @@ def closed_loop_evaluation(checkpoint: Path, eval_seed: int, long_episodes: int,
     """Success of one checkpoint on ``long_episodes`` layouts of each long task and ``episodes`` of
     every other task (layouts of ``evaluate --seed eval_seed``): the average over the twelve task
     rates, the per-suite rates, the failed layout seeds (for pairing) and the long-suite failures
-    that are stage confusions (``evaluate.stage_confusion``)."""
+    with their diagnoses (``long_stage_confusions`` counts the stage confusions among them)."""
     from tsmask_lite.envs import SUITES, list_tasks
     from tsmask_lite.pipeline.evaluate import evaluate
 
-    rows, failed, confusions = {}, {}, 0
+    rows, failed, failures = {}, {}, {}
     for count, suites in ((long_episodes, ["long"]), (episodes, [s for s in SUITES if s != "long"])):
         tasks = [t for s in suites for t in list_tasks(s)]
         summary = evaluate(checkpoint, tasks, count, seed=eval_seed, workers=workers, parallel=10, progress=False)
         rows.update(summary["tasks"])
         failed.update(summary["failed_seeds"])
-        confusions += sum(summary["stage_confusions"][t] for t in list_tasks("long") if t in tasks)
+        failures.update({t: summary["failures"][t] for t in tasks if t in list_tasks("long")})
     suites = {s: float(np.mean([rows[t] for t in list_tasks(s)])) for s in SUITES}
     return {"average_success": float(np.mean(list(rows.values()))), "long_success": suites["long"],
-            "suites": suites, "tasks": rows, "failed_seeds": failed, "long_stage_confusions": confusions}
+            "suites": suites, "tasks": rows, "failed_seeds": failed, "long_failures": failures}
+
+
+def long_stage_confusions(result: dict) -> int:
+    """Long-suite failures of one evaluation that are stage confusions (``evaluate.stage_confusion``)."""
+    from tsmask_lite.pipeline.evaluate import stage_confusion
+
+    return sum(stage_confusion(f) for task_failures in result["long_failures"].values() for f in task_failures)
 
 
 def _closed_loop_row(config: TrainConfig, eval_settings: dict, workers: int) -> dict:
     """Train ``config`` (resuming its run) and evaluate it, reusing an evaluation kept in its folder."""
     out = Path(config.out)
     kept = out / "closed_loop_eval.json"
-    if kept.exists():                   # kept before the stage-confusion count existed: evaluated again
+    if kept.exists():                   # kept before the failures' diagnoses were: evaluated again
         record = json.loads(kept.read_text())
-        if record.get("settings") == eval_settings and "long_stage_confusions" in record["result"]:
+        if record.get("settings") == eval_settings and "long_failures" in record["result"]:
             return record["result"]
     train(config, progress=False, command=f"ablations --metric success {out.name}")
     result = closed_loop_evaluation(out / "policy.safetensors", workers=workers, **eval_settings)
@@ -176,7 +183,7 @@ def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], r
             row["seeds"].append(seed)
             row["average_success"].append(done[name]["average_success"])
             row["long_success"].append(done[name]["long_success"])
-            row["long_stage_confusions"].append(done[name]["long_stage_confusions"])
+            row["long_stage_confusions"].append(long_stage_confusions(done[name]))
             results["paired"] = closed_loop_paired(results["variants"], tables)
             if on_run is not None:
                 on_run(results)

@@ -205,11 +205,13 @@ STAGE_CONFUSION_RADIUS_M = 0.05
 
 
 def stage_confusion(diagnosis: dict) -> bool:
-    """True when a later stage's cube was lifted and left, not on its own goal, within 5 cm of an
-    earlier stage's goal: the policy did the earlier stage again with the next cube (a single-frame
-    policy must read from the scene which stage it is in)."""
+    """True when a later stage's cube was lifted and left within 5 cm of an earlier stage's goal and
+    more than 10 cm from its own: the policy did the earlier stage again with the next cube (a
+    single-frame policy must read from the scene which stage it is in). A cube left beside its own
+    goal is a placing miss, not a confusion, even where the two goals are close (a cube on the plate)."""
     return any(not st["done"] and st["ever_lifted"] and st.get("nearest_earlier_goal_m") is not None
-               and st["nearest_earlier_goal_m"] < STAGE_CONFUSION_RADIUS_M for st in diagnosis["stages"])
+               and st["nearest_earlier_goal_m"] < STAGE_CONFUSION_RADIUS_M
+               and st["distance_to_goal_m"] > 2 * STAGE_CONFUSION_RADIUS_M for st in diagnosis["stages"])
 
 
 def failure_kind(diagnosis: dict) -> str:
