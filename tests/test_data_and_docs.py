@@ -383,7 +383,8 @@ REQUIRED = {
                    "data/results/replicates/seed2/table1.json",
                    "data/results/bench/shipped_policy_run_1.json",
                    "data/results/shipped_decoding/temperature_2.0_execute_2_validation.json",
-                   "data/results/expert_check.json", "data/results/env_bench.json"],
+                   "data/results/expert_check.json", "data/results/dmc_expert_check.json",
+                   "data/results/env_bench.json"],
 }
 
 
