@@ -28,6 +28,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -159,7 +160,7 @@ def _closed_loop_row(config: TrainConfig, eval_settings: dict, workers: int) -> 
 
 
 def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], runs: Path, eval_settings: dict,
-                       workers: int = 1, on_run=None) -> dict:
+                       workers: int = 1, on_run: Callable[[dict], None] | None = None) -> dict:
     """Every variant of ``tables`` trained for every seed and evaluated by success (``closed_loop_evaluation``);
     a run shared by two tables (Table III's 2D, Table IV's lambda 0.5, the layer-aligned bridge) is
     trained and evaluated once. ``on_run(results)`` is called after each run with the results so far:
@@ -192,7 +193,8 @@ def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], r
 
 def closed_loop_paired(variants: dict, tables: list[str]) -> dict:
     """``"<variant>-<reference>"``: the per-seed differences of average and long success from the
-    table's reference variant, their mean and 95% t-interval, over the seeds both have finished."""
+    table's reference variant, their mean and 95% t-interval, over the seeds both have finished;
+    the entry's own ``mean`` and ``interval`` are the long suite's (the paper's central claim)."""
     paired = {}
     for table in tables:
         reference = variants[REFERENCE[table]]
