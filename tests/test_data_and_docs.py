@@ -288,6 +288,38 @@ def check_ablation(where, arguments, rows):
     return [path]
 
 
+def check_closed_loop(where, arguments, rows):
+    """Rows are the variants of an ``ablations --metric success`` JSON: per-seed success (%) and stage
+    confusions, and the paired difference from the table's reference (in points)."""
+    path = resolve(arguments[0])[0]
+    table = load(path)
+    for row in rows:
+        variant = next(iter(row.values())).strip("` ")
+        label = f"{where}, variant '{variant}'"
+        assert variant in table["variants"], f"{label}: not a variant of {path}"
+        stats = table["variants"][variant]
+        paired = next((v for k, v in table["paired"].items() if k.startswith(variant + "-")), None)
+        for header, cell in row.items():
+            name = header.lower()
+            if name == "seeds":
+                check_numbers(label, cell, stats["seeds"])
+            elif name in ("average (%)", "long (%)"):
+                key = "average_success" if name.startswith("average") else "long_success"
+                check_numbers(label, cell, [percent(x) for x in stats[key]])
+            elif name == "long stage confusions":
+                check_numbers(label, cell, stats["long_stage_confusions"])
+            elif name.startswith("paired"):
+                key = "average_success" if "average" in name else "long_success"
+                if paired is None:
+                    assert not numbers(cell), f"{label}: the reference variant has no paired difference"
+                    continue
+                shown = [percent(paired[key]["mean"])]
+                if paired[key]["interval"] is not None:
+                    shown += [percent(x) for x in paired[key]["interval"]]
+                check_numbers(label, cell, shown)
+    return [path]
+
+
 BENCH_COLUMNS = {"remask (ms)": "remask_ms", "naive remask (ms)": "naive_remask_ms", "autoregressive (ms)": "ar_ms",
                  "regression (ms)": "regression_ms", "remask vs ar": "remask_vs_ar_speedup",
                  "cached vs naive": "cached_vs_naive_speedup", "real-time factor": "realtime_factor",
@@ -369,7 +401,8 @@ def check_values(where, arguments, rows):
 
 
 CHECKERS = {"runs": check_runs, "suites": check_suites, "ablation": check_ablation, "bench": check_bench,
-            "training": check_training, "expert": check_expert, "values": check_values}
+            "training": check_training, "expert": check_expert, "values": check_values,
+            "closed_loop": check_closed_loop}
 
 # Which files each document's checked tables must cite (so that a headline table cannot silently go unchecked).
 REQUIRED = {
@@ -384,6 +417,7 @@ REQUIRED = {
                    "data/results/bench/shipped_policy_run_1.json",
                    "data/results/shipped_decoding/temperature_2.0_execute_2_validation.json",
                    "data/results/expert_check.json", "data/results/dmc_expert_check.json",
+                   "data/results/ablations_closed_loop.json",
                    "data/results/env_bench.json"],
 }
 
