@@ -263,14 +263,23 @@ def check_suites(where, arguments, rows):
     return [path]
 
 
-def check_ablation(where, arguments, rows):
-    """Rows are the variants of one ``ablations`` JSON: offline MAE over seeds and the paired difference."""
+def variant_rows(where, arguments, rows):
+    """(path, JSON) of an ``ablations`` table, and per row its label, variant name and the row itself."""
     path = resolve(arguments[0])[0]
     table = load(path)
+    labelled = []
     for row in rows:
         variant = next(iter(row.values())).strip("` ")
         label = f"{where}, variant '{variant}'"
         assert variant in table["variants"], f"{label}: not a variant of {path}"
+        labelled.append((label, variant, row))
+    return path, table, labelled
+
+
+def check_ablation(where, arguments, rows):
+    """Rows are the variants of one ``ablations`` JSON: offline MAE over seeds and the paired difference."""
+    path, table, labelled = variant_rows(where, arguments, rows)
+    for label, variant, row in labelled:
         stats, paired = table["variants"][variant], table["paired"].get(variant)
         for header, cell in row.items():
             name = header.lower()
@@ -291,12 +300,8 @@ def check_ablation(where, arguments, rows):
 def check_closed_loop(where, arguments, rows):
     """Rows are the variants of an ``ablations --metric success`` JSON: per-seed success (%) and stage
     confusions, and the paired difference from the table's reference (in points)."""
-    path = resolve(arguments[0])[0]
-    table = load(path)
-    for row in rows:
-        variant = next(iter(row.values())).strip("` ")
-        label = f"{where}, variant '{variant}'"
-        assert variant in table["variants"], f"{label}: not a variant of {path}"
+    path, table, labelled = variant_rows(where, arguments, rows)
+    for label, variant, row in labelled:
         stats = table["variants"][variant]
         paired = next((v for k, v in table["paired"].items() if k.startswith(variant + "-")), None)
         for header, cell in row.items():
