@@ -115,7 +115,6 @@ class DmcExpert:
     CARRY_STEP = 0.02        # the held brick moves in smaller steps (a fast swing shakes it loose)
 
     def __init__(self, env: composer.Environment) -> None:
-        self.env = env
         self.task = env.task
         self.plan = DMC_TASKS[env.task.spec_name].plan
         self.phase, self.since, self.steps = "above", 0, 0
@@ -181,7 +180,6 @@ class DmcExpert:
             goal = brick + [0, 0, self.GRASP_Z]
             if np.linalg.norm(tcp - goal) < 0.008 or self.steps - self.since > 40:
                 self._go("close")
-
         if self.phase == "close":
             goal, fingers = tcp, 5.0
             if self.steps - self.since > 25:
