@@ -20,6 +20,14 @@ from torch import nn
 from tsmask_lite.vlm import BackboneOutput, ProprioEncoder, TwinImageEncoder, VLMConfig, _as_float_image
 
 
+def encoder_options(vlm: VLMConfig) -> dict:
+    """The constructor arguments of ``HFCausalLMBackbone`` that ``vlm`` sets: everything but the
+    sizes the LM itself decides (vocabulary, width, layers, heads)."""
+    return {k: getattr(vlm, k) for k in ("cameras", "image_size", "image_grid", "channels", "proprio_dim",
+                                         "num_action_queries", "max_words", "film", "keypoints", "pooling",
+                                         "conv_norm", "proprio_mean", "proprio_std", "dropout")}
+
+
 class HFCausalLMBackbone(nn.Module):
     """A Hugging Face causal LM with camera patches, proprioception and Action Queries as inputs."""
 
@@ -66,13 +74,8 @@ class HFCausalLMBackbone(nn.Module):
 
         lm_config = dict(header["lm_config"])
         config = AutoConfig.for_model(lm_config.pop("model_type"), **lm_config)
-        vlm = VLMConfig.from_dict(header["vlm"])
-        options = {k: getattr(vlm, k) for k in ("film", "keypoints", "pooling", "conv_norm", "proprio_mean",
-                                                "proprio_std", "dropout")}
-        return cls(AutoModelForCausalLM.from_config(config, torch_dtype=torch.float32), cameras=vlm.cameras,
-                   image_size=vlm.image_size, image_grid=vlm.image_grid, channels=vlm.channels,
-                   proprio_dim=vlm.proprio_dim, num_action_queries=vlm.num_action_queries,
-                   max_words=vlm.max_words, **options)
+        return cls(AutoModelForCausalLM.from_config(config, torch_dtype=torch.float32),
+                   **encoder_options(VLMConfig.from_dict(header["vlm"])))
 
     def freeze_lm(self, trainable_layers: int = 0) -> None:
         """Freeze the LM's weights except its last ``trainable_layers`` decoder layers (and, with

@@ -122,6 +122,8 @@ class DmcExpert:
         self.site = self.task.hand.tool_center_point.full_identifier
         spec = env.action_spec()
         self.low, self.high = spec.minimum, spec.maximum
+        model = env.physics.model                                  # the arm joints' qpos addresses, once
+        self.qpos_index = model.jnt_qposadr[[model.name2id(j, "joint") for j in self.joints]]
         self.quat = np.array(workspaces.DOWN_QUATERNION)
         self.anchor = np.zeros(3)
         self.aim_pending = True               # turn the hand to the brick when an approach starts
@@ -150,9 +152,8 @@ class DmcExpert:
             goal = tcp + delta * max_step / np.linalg.norm(delta)
         solution = inverse_kinematics.qpos_from_site_pose(physics, self.site, target_pos=goal, target_quat=quat,
                                                           joint_names=self.joints, max_steps=50)
-        qpos = physics.bind(self.task.arm.joints)
-        index = physics.model.jnt_qposadr[[physics.model.name2id(j, "joint") for j in self.joints]]
-        return np.clip(self.GAIN * (solution.qpos[index] - qpos.qpos), self.low[:6], self.high[:6])
+        qpos = physics.bind(self.task.arm.joints).qpos
+        return np.clip(self.GAIN * (solution.qpos[self.qpos_index] - qpos), self.low[:6], self.high[:6])
 
     def _go(self, phase: str) -> None:
         self.phase, self.since = phase, self.steps

@@ -44,7 +44,7 @@ from tqdm.auto import tqdm
 
 from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.baselines import BaselineModel, HeadConfig
-from tsmask_lite.hf_backbone import HFCausalLMBackbone
+from tsmask_lite.hf_backbone import HFCausalLMBackbone, encoder_options
 from tsmask_lite.instruction import InstructionTable
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.pipeline.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
@@ -155,11 +155,7 @@ def _hf_policy(config: TrainConfig, dataset: DemonstrationDataset, vlm: VLMConfi
 
     m, path = config.model, config.model.backbone[3:]
     words = InstructionTable.from_tokenizer(AutoTokenizer.from_pretrained(path), dataset.manifest["instructions"])
-    options = {k: getattr(vlm, k) for k in ("film", "keypoints", "pooling", "conv_norm", "proprio_mean", "proprio_std")}
-    backbone = HFCausalLMBackbone.from_pretrained(path, cameras=vlm.cameras, image_size=vlm.image_size,
-                                                  image_grid=vlm.image_grid, channels=vlm.channels,
-                                                  proprio_dim=vlm.proprio_dim, num_action_queries=vlm.num_action_queries,
-                                                  max_words=words.max_len, **options)
+    backbone = HFCausalLMBackbone.from_pretrained(path, **{**encoder_options(vlm), "max_words": words.max_len})
     backbone.freeze_lm(m.lm_trainable_layers)
     expert = ExpertConfig(T=m.T, D=dataset.actions.shape[1], width=m.width, num_heads=m.num_heads,
                           num_layers=backbone.num_layers, cond_width=backbone.width, layer_aligned=m.layer_aligned,
