@@ -83,12 +83,15 @@ def test_demonstrations_differ_between_seeds():
     assert not np.allclose(a, b)
 
 
-def test_env_bench_writes_its_numbers(tmp_path):
+@pytest.mark.parametrize("task, cameras, size", [("object/red_cube_in_bin", ["front", "wrist"], 64),
+                                                  ("dmc/reach_site", ["front"], 84)])
+def test_env_bench_writes_its_numbers(tmp_path, task, cameras, size):
     import json
 
     from tsmask_lite.envs.bench import main
-    main(["--steps", "5", "--repeats", "1", "--json", str(tmp_path / "bench.json")])
+    main(["--task", task, "--steps", "5", "--repeats", "1", "--json", str(tmp_path / "bench.json")])
     result = json.loads((tmp_path / "bench.json").read_text())
+    assert result["cameras"] == cameras and result["image_size"] == size
     assert result["env_steps_per_s"] > 0 and result["renders_per_s_one_camera"] > 0
     assert result["renders_per_s_physics_render"] > 0
     assert result["physics_only_control_steps_per_s"] > result["env_steps_per_s"], "rendering costs time"
@@ -97,15 +100,17 @@ def test_env_bench_writes_its_numbers(tmp_path):
 def test_recording_keeps_a_post_success_tail_of_release_and_rise():
     from tsmask_lite.pipeline.collect import record_episode
 
-    env = make("object/red_cube_in_bin", seed=0)
-    short, long = record_episode(env, 3, 0.3, post_success_steps=0), record_episode(env, 3, 0.3, post_success_steps=5)
+    task = "object/red_cube_in_bin"
+    env = make(task, seed=0)
+    short, long = record_episode(env, task, 3, 0.3, post_success_steps=0), record_episode(env, task, 3, 0.3,
+                                                                                          post_success_steps=5)
     assert short["success"] and long["success"]
     assert len(long["actions"]) == len(short["actions"]) + 5
     np.testing.assert_array_equal(long["actions"][:len(short["actions"])], short["actions"])
     assert (long["actions"][-5:, 3] < 0).all()                # suction stays off after the release
     assert env.task.terminate_on_success                      # evaluation episodes still end on success
     with pytest.raises(ValueError, match="post_success_steps"):
-        record_episode(env, 3, 0.3, post_success_steps=-1)
+        record_episode(env, task, 3, 0.3, post_success_steps=-1)
 
 
 def test_camera_observations_equal_a_fresh_render_every_step():
@@ -170,12 +175,51 @@ def test_dmc_experts_solve_their_tasks(name, seeds):
         assert ok and steps < 250 and total > 9, (name, seed, steps, total)
 
 
-def test_dmc_tasks_are_refused_where_the_pipeline_does_not_take_them_yet(tmp_path, capsys):
-    from tsmask_lite.pipeline.collect import main as collect_main
-    from tsmask_lite.pipeline.evaluate import evaluate
+def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
+    """One camera, 9-D joint-velocity actions, 32-pixel images: properties of the suite, not constants."""
+    from tests.test_policy_and_train import tiny_config
+    from tsmask_lite.envs import DMC, interface
+    from tsmask_lite.pipeline.collect import collect
+    from tsmask_lite.pipeline.data import DemonstrationDataset
+    from tsmask_lite.pipeline.evaluate import evaluate, trained_tasks
+    from tsmask_lite.pipeline.policy import TSMaskPolicy
+    from tsmask_lite.pipeline.train import train
+    from tsmask_lite.pipeline.viewer import _Scene
 
-    with pytest.raises(SystemExit):
-        collect_main(["--out", str(tmp_path / "d"), "--tasks", "dmc/lift_brick", "--episodes-per-task", "1"])
-    assert "no demonstration recording yet" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="no policy is trained for the dmc tasks"):
-        evaluate("unused.safetensors", ["dmc/reach_site"], 1)
+    assert interface("dmc/reach_site") == DMC and DMC.cameras == ("front",) and DMC.action_dim == 9
+    with pytest.raises(ValueError, match="cannot share one dataset"):
+        collect(tmp_path / "mixed", ["dmc/reach_site", "object/red_cube_in_bin"], episodes=1, seed=0)
+    manifest = collect(tmp_path / "d", ["dmc/reach_site"], episodes=2, seed=0, image_size=32)
+    assert manifest["cameras"] == ["front"] and manifest["action_dim"] == 9
+    data = DemonstrationDataset(tmp_path / "d", T=4)
+    assert data.cameras == ("front",) and data.actions.shape[1] == 9 and set(data.batch([0])) >= {"front", "valid"}
+    assert "wrist" not in data.batch([0])
+    policy = train(tiny_config(tmp_path / "run", data=str(tmp_path / "d"), steps=2, T=4), progress=False)
+    assert policy.cameras == ("front",) and policy.image_size == 32
+    checkpoint = tmp_path / "run" / "policy.safetensors"
+    assert trained_tasks(checkpoint) == ["dmc/reach_site"]
+    summary = evaluate(checkpoint, ["dmc/reach_site"], 1, rollouts=tmp_path / "roll", progress=False)
+    assert summary["suites"].keys() == {"dmc"} and summary["episodes"] == 1
+    assert summary["mean_return"]["dmc/reach_site"] >= 0
+    rollout = np.load(next((tmp_path / "roll").glob("*.npz")))
+    assert rollout["front"].shape[1:] == (32, 32, 3) and rollout["actions"].shape[1] == 9
+    assert "predicted_path" not in rollout.files                # joint velocities: no Cartesian path to draw
+    with pytest.raises(ValueError, match="trained on another suite"):
+        evaluate(checkpoint, ["object/red_cube_in_bin"], 1, progress=False)
+    loaded, _ = TSMaskPolicy.load(checkpoint)
+    with pytest.raises(ValueError, match="reads camera 'front'"):
+        loaded.observation_batch([{"proprio": np.zeros(24)}], ["lift the brick"])
+
+    # the viewer's replay puts dm_control's randomised target where the recorded episode had it
+    episode = np.load(tmp_path / "d" / "episodes" / "dmc__reach_site__0001.npz")
+    env = make("dmc/reach_site", seed=int(episode["seed"]))
+    env.random_state.seed(int(episode["seed"]))
+    env.reset()
+    import viser
+    server = viser.ViserServer(host="127.0.0.1", port=8123, verbose=False)
+    try:
+        scene = _Scene(server, "dmc/reach_site", int(episode["seed"]))
+        scene.set_qpos(episode["qpos"][0])
+        np.testing.assert_allclose(scene.data.site_xpos, env.physics.data.site_xpos, atol=1e-9)
+    finally:
+        server.stop()

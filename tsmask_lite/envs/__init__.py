@@ -2,21 +2,52 @@
 
 LIBERO-mini: four suites mirror LIBERO's (spatial, object, goal, long), three tasks each, named
 ``suite/task`` (``SUITES``). After them, the ``dmc`` suite: dm_control's own Jaco-arm manipulation
-tasks with their own rewards (``envs/dmc.py``).
+tasks with their own rewards (``envs/dmc.py``). What differs between the two suites (the
+cameras, the action's size, the image size) is a property of the suite, ``interface(name)``,
+which the data pipeline reads instead of assuming the gantry's.
 """
 
 from __future__ import annotations
 
 import numbers
+from dataclasses import dataclass
 
 from dm_control import composer
 
-from tsmask_lite.envs.dmc import DMC_TASKS, make_dmc
-from tsmask_lite.envs.tasks import TASKS, PickPlaceTask
+from tsmask_lite.envs.dmc import DMC_TASKS, DmcEnvironment, make_dmc
+from tsmask_lite.envs.tasks import ACTION_DIM, TASKS, PickPlaceTask
 
 SUITES = ("spatial", "object", "goal", "long")          # LIBERO-mini
 DMC_SUITE = "dmc"
-DEFAULT_IMAGE_SIZE = {"libero_mini": 64, DMC_SUITE: 84}
+
+
+@dataclass(frozen=True)
+class SuiteInterface:
+    """What a task suite gives a policy: the camera observations, the action's size and the
+    default (square) image size."""
+
+    cameras: tuple[str, ...]
+    action_dim: int
+    image_size: int
+
+
+LIBERO_MINI = SuiteInterface(cameras=("front", "wrist"), action_dim=ACTION_DIM, image_size=64)
+DMC = SuiteInterface(cameras=("front",), action_dim=DmcEnvironment.ACTION_DIM, image_size=84)
+
+
+def interface(name: str) -> SuiteInterface:
+    """The interface of task ``name``'s suite."""
+    if name in DMC_TASKS:
+        return DMC
+    if name in TASKS:
+        return LIBERO_MINI
+    raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(list_tasks())}")
+
+
+def succeeded(env: composer.Environment) -> bool:
+    """Whether ``env``'s current episode has succeeded: LIBERO-mini's predicate on the physics
+    state, or the ``dmc`` tasks' reward streak (``DmcEnvironment``)."""
+    return env.succeeded if isinstance(env, DmcEnvironment) else bool(env.task.success(env.physics))
 
 
 def list_tasks(suite: str | None = None) -> list[str]:
@@ -30,12 +61,11 @@ def make(name: str, seed: int | None = None, image_size: int | None = None,
          pretty: bool = False) -> composer.Environment:
     """The dm_control environment of task ``name``; ``env.task.instruction`` is its instruction.
     ``image_size`` defaults to 64 for LIBERO-mini and to dm_control's 84 for the ``dmc`` tasks."""
-    if name not in TASKS and name not in DMC_TASKS:
-        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(list_tasks())}")
+    suite = interface(name)
     if seed is not None and not (isinstance(seed, numbers.Integral) and 0 <= seed < 2**32):
         raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
     if image_size is None:
-        image_size = DEFAULT_IMAGE_SIZE[DMC_SUITE if name in DMC_TASKS else "libero_mini"]
+        image_size = suite.image_size
     if not (isinstance(image_size, numbers.Integral) and image_size >= 8):
         raise ValueError(f"image_size must be an integer of at least 8 pixels, got {image_size!r}")
     if name in DMC_TASKS:

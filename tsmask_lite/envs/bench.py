@@ -1,10 +1,11 @@
-"""``python -m tsmask_lite.envs.bench --json PATH``: environment steps per second with both cameras.
+"""``python -m tsmask_lite.envs.bench --task NAME --json PATH``: environment steps per second with every camera.
 
-Runs ``--repeats`` blocks of ``--steps`` random-action steps of one task (both 64 x 64 cameras
-rendered every step, as a policy or the collector sees them) and reports the median rate; MuJoCo
-steps and renders on one core. Also the rate of physics alone and of rendering alone, to show
-where the time goes: one front frame from a kept ``Camera`` (what the observations do, see
-``envs/camera.py``) and through ``physics.render`` (a new ``Camera`` per frame, dm_control's default).
+Runs ``--repeats`` blocks of ``--steps`` random-action steps of one task (the suite's cameras at its
+image size rendered every step, as a policy or the collector sees them: LIBERO-mini's two 64 x 64
+views, the ``dmc`` tasks' one 84 x 84 ``front_close``) and reports the median rate; MuJoCo steps and
+renders on one core. Also the rate of physics alone and of rendering alone, to show where the time
+goes: one front frame from a kept ``Camera`` (what the observations do, see ``envs/camera.py``) and
+through ``physics.render`` (a new ``Camera`` per frame, dm_control's default).
 """
 
 from __future__ import annotations
@@ -37,33 +38,38 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--task", default="object/red_cube_in_bin")
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--image-size", type=int, default=None, help="default: the suite's")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     configure_rendering()
     from dm_control.mujoco.engine import Camera
 
-    from tsmask_lite.envs import make
+    from tsmask_lite.envs import interface, list_tasks, make
 
+    if args.task not in list_tasks():
+        parser.error(f"unknown task {args.task!r}; valid tasks: {', '.join(list_tasks())}")
+    args.image_size = args.image_size or interface(args.task).image_size
     env = make(args.task, seed=0, image_size=args.image_size)
     env.reset()
     rng = np.random.default_rng(0)
+    spec = env.action_spec()
 
     def env_step():
-        if env.step(rng.uniform(-1, 1, 4)).last():
+        if env.step(rng.uniform(spec.minimum, spec.maximum)).last():
             env.reset()
 
     env_rate = _rate(env_step, args.steps, args.repeats)
     physics = env.physics                       # after the resets above: reset recompiles the physics
     substeps = round(env.control_timestep() / physics.timestep())
+    front = "front_close" if args.task in list_tasks("dmc") else "front"      # the model's name of the front view
     result = {
-        "task": args.task, "image_size": args.image_size, "steps": args.steps, "repeats": args.repeats,
+        "task": args.task, "cameras": list(interface(args.task).cameras), "image_size": args.image_size, "steps": args.steps, "repeats": args.repeats,
         "env_steps_per_s": env_rate,
         "physics_only_control_steps_per_s": _rate(lambda: [physics.step() for _ in range(substeps)], args.steps, args.repeats),
-        "renders_per_s_one_camera": _rate(Camera(physics, args.image_size, args.image_size, "front").render,
+        "renders_per_s_one_camera": _rate(Camera(physics, args.image_size, args.image_size, front).render,
                                           args.steps, args.repeats),
         "renders_per_s_physics_render": _rate(
-            lambda: physics.render(args.image_size, args.image_size, camera_id="front"), args.steps, args.repeats),
+            lambda: physics.render(args.image_size, args.image_size, camera_id=front), args.steps, args.repeats),
     }
     print(json.dumps(result, indent=1))
     if args.json:

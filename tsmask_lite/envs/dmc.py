@@ -5,7 +5,8 @@ built by dm_control's own constructors: its arena, arm, props, ``front_close`` c
 which is passed through unchanged. What the course adds: an ``instruction`` per task, a
 ``proprio`` observation, and a success test made from the reward, since dm_control defines none:
 **the reward at least 0.9 for 10 consecutive control steps** (``SUCCESS_REWARD``,
-``SUCCESS_STEPS``). The action is dm_control's: 6 arm joint velocities (rad/s) and 3 finger
+``SUCCESS_STEPS``); ``DmcEnvironment`` ends the episode there, as LIBERO-mini's end on success, and
+sums the episode's return beside it, as dm_control users report. The action is dm_control's: 6 arm joint velocities (rad/s) and 3 finger
 velocities, 9-D, every 0.04 s; an episode lasts 10 s (250 steps).
 
 Observations: ``front`` is dm_control's ``front_close`` camera (84 x 84 by default); ``proprio``
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import dm_env
 import numpy as np
 from dm_control import composer
 from dm_control import manipulation as _manipulation  # noqa: F401  (fills dm_control's task registry)
@@ -65,6 +67,44 @@ class SuccessTracker:
         return self.succeeded
 
 
+class DmcEnvironment(composer.Environment):
+    """dm_control's environment with the course's success test: ``succeeded`` once the reward has
+    stayed at least ``SUCCESS_REWARD`` for ``SUCCESS_STEPS`` steps, when the episode ends unless
+    ``terminate_on_success`` is off (demonstration recording keeps a short tail);
+    ``episode_return`` is the sum of the episode's rewards so far."""
+
+    ACTION_DIM = 9
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.terminate_on_success = True
+        self._tracker, self.episode_return = SuccessTracker(), 0.0
+
+    @property
+    def succeeded(self) -> bool:
+        """Whether the current episode has met the success test."""
+        return self._tracker.succeeded
+
+    def reset(self) -> dm_env.TimeStep:
+        self._tracker, self.episode_return = SuccessTracker(), 0.0
+        return super().reset()
+
+    def step(self, action) -> dm_env.TimeStep:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.ACTION_DIM,):
+            raise ValueError(f"action must have shape ({self.ACTION_DIM},), got {action.shape}")
+        if not np.isfinite(action).all():
+            raise ValueError(f"action contains NaN or inf: {action}")
+        timestep = super().step(action)
+        if timestep.first():                      # the step after a finished episode reset it
+            return timestep
+        self.episode_return += timestep.reward or 0.0
+        if self._tracker.update(timestep.reward) and self.terminate_on_success and not timestep.last():
+            self._reset_next_step = True
+            timestep = timestep._replace(step_type=dm_env.StepType.LAST)
+        return timestep
+
+
 def _proprio(task) -> observable.Generic:
     arm, hand = task.arm, task.hand
 
@@ -76,7 +116,7 @@ def _proprio(task) -> observable.Generic:
     return observable.Generic(read)
 
 
-def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True) -> composer.Environment:
+def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True) -> DmcEnvironment:
     """The dm_control environment of ``dmc/...`` task ``name``: dm_control's task and reward,
     observations ``front`` and ``proprio`` (``render=False``: ``proprio`` only, for expert checks);
     ``env.task.instruction`` is its instruction."""
@@ -96,7 +136,7 @@ def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: b
     task.task_observables["proprio"] = proprio
     task.instruction = spec.instruction
     task.spec_name = name
-    return composer.Environment(task, time_limit=spec.time_limit, random_state=seed,
+    return DmcEnvironment(task, time_limit=spec.time_limit, random_state=seed,
                                 strip_singleton_obs_buffer_dim=True, raise_exception_on_physics_error=True)
 
 
@@ -114,7 +154,7 @@ class DmcExpert:
     GAIN, MAX_STEP = 8.0, 0.05
     CARRY_STEP = 0.02        # the held brick moves in smaller steps (a fast swing shakes it loose)
 
-    def __init__(self, env: composer.Environment) -> None:
+    def __init__(self, env: DmcEnvironment) -> None:
         self.task = env.task
         self.plan = DMC_TASKS[env.task.spec_name].plan
         self.phase, self.since, self.steps = "above", 0, 0
@@ -210,16 +250,13 @@ class DmcExpert:
         return np.concatenate([self._arm(physics, goal, self.quat, max_step), np.full(3, fingers)])
 
 
-def run_dmc_expert(env: composer.Environment, seed: int) -> tuple[bool, int, float]:
+def run_dmc_expert(env: DmcEnvironment, seed: int) -> tuple[bool, int, float]:
     """One expert episode at layout seed ``seed``: (success, steps, episode return). The episode
     ends at success, as evaluation's do, or at the time limit."""
     env.random_state.seed(seed)
     timestep = env.reset()
-    expert, tracker = DmcExpert(env), SuccessTracker()
-    steps, total = 0, 0.0
-    while not timestep.last() and not tracker.succeeded:
+    expert, steps = DmcExpert(env), 0
+    while not timestep.last():
         timestep = env.step(expert.act(env.physics))
         steps += 1
-        total += timestep.reward or 0.0
-        tracker.update(timestep.reward)
-    return tracker.succeeded, steps, total
+    return env.succeeded, steps, env.episode_return

@@ -68,7 +68,7 @@ def run_probe(config: TrainConfig, readout: str, steps: int, eval_every: int) ->
     curve = []
     for step in range(1, steps + 1):
         batch = train_set.batch(torch.randint(len(train_set), (config.optim.batch_size,), generator=generator).numpy())
-        for cam in ("front", "wrist"):
+        for cam in train_set.cameras:
             batch[cam] = random_shift(batch[cam], config.data.augment_shift, generator)
         loss = (_predict(vlm, head, readout, batch) - batch["actions"][:, 0]).abs().mean()
         optimizer.zero_grad(set_to_none=True)

@@ -1,7 +1,8 @@
-"""``python -m tsmask_lite.collect``: demonstrations from the scripted experts on the LIBERO-mini tasks.
+"""``python -m tsmask_lite.collect``: demonstrations from the scripted experts.
 
-``--out DIR --episodes-per-task N --seed S [--workers K]`` writes one compressed ``.npz`` per episode
-(front and wrist images, proprioception, the expert's actions, instruction, success flag), each
+``--out DIR --episodes-per-task N --seed S [--tasks ...] [--workers K]`` writes one compressed
+``.npz`` per episode (the suite's camera images, proprioception, the expert's actions,
+instruction, success flag), each
 written atomically, skipping episodes already on disk (so an interrupted run resumes), then
 ``manifest.json``: schema version, the normalisation statistics of all actions, the command and
 seed, and the episode list. Demonstrations are DART-style: the executed action is the expert's
@@ -62,43 +63,53 @@ def episode_path(out: Path, task: str, episode: int) -> Path:
 POST_SUCCESS_STEPS = 6
 
 
-def record_episode(env, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
-    """One DART-style expert episode: execute expert action + noise, record the clean action; keep
-    recording ``post_success_steps`` steps after the task first succeeds (or until the time limit)."""
+def record_episode(env, task: str, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
+    """One DART-style expert episode of ``task``: execute expert action + noise, record the clean
+    action; keep recording ``post_success_steps`` steps after the task first succeeds (or until the
+    time limit). The noise goes on the motion dimensions only, never on the grasp: LIBERO-mini's
+    end-effector deltas (std ``noise``, actions in [-1, 1]), the ``dmc`` arm's six joint velocities
+    (std ``noise`` times each joint's velocity limit)."""
     import numpy as np
 
+    from tsmask_lite.envs import interface, succeeded
+    from tsmask_lite.envs.dmc import DmcEnvironment, DmcExpert
     from tsmask_lite.envs.experts import ScriptedExpert
 
     if post_success_steps < 0:
         raise ValueError(f"post_success_steps must be >= 0, got {post_success_steps}")
+    dmc = isinstance(env, DmcEnvironment)
+    stopper = env if dmc else env.task                  # who ends an episode on success
+    cameras = interface(task).cameras
+    spec = env.action_spec()
+    moving = slice(0, 6) if dmc else slice(0, 3)
+    scale = noise * (spec.maximum[moving] if dmc else 1.0)
     env.random_state.seed(seed)
-    env.task.terminate_on_success = False
+    stopper.terminate_on_success = False
     try:
         timestep = env.reset()
         rng = np.random.default_rng(seed)
-        expert = ScriptedExpert(env.task, rng)
-        frames = {"front": [], "wrist": [], "proprio": [], "actions": [], "qpos": []}
+        expert = DmcExpert(env) if dmc else ScriptedExpert(env.task, rng)
+        frames = {k: [] for k in (*cameras, "proprio", "actions", "qpos")}
         after_success = 0
         while not timestep.last() and after_success <= post_success_steps:
             action = expert.act(env.physics)
             frames["qpos"].append(env.physics.data.qpos.copy())
-            for key in ("front", "wrist", "proprio"):
+            for key in (*cameras, "proprio"):
                 frames[key].append(timestep.observation[key])
             frames["actions"].append(action.astype(np.float32))
             executed = action.copy()
-            executed[:3] = np.clip(executed[:3] + rng.normal(0, noise, 3), -1, 1)
+            executed[moving] = np.clip(executed[moving] + rng.normal(0, 1, executed[moving].shape) * scale,
+                                       spec.minimum[moving], spec.maximum[moving])
             timestep = env.step(executed)
-            after_success += after_success > 0 or env.task.success(env.physics)
+            after_success += after_success > 0 or succeeded(env)
     finally:
-        env.task.terminate_on_success = True
+        stopper.terminate_on_success = True
     # success as evaluation counts it (an episode ends the first time the task is solved), so that what the
     # tail does afterwards (the noisy rise can knock a stacked cube) does not drop the demonstration
-    return {"front": np.stack(frames["front"]), "wrist": np.stack(frames["wrist"]),
-            "proprio": np.stack(frames["proprio"]).astype(np.float32), "actions": np.stack(frames["actions"]),
-            "qpos": np.stack(frames["qpos"]),
-            "success": np.array(after_success > 0), "instruction": np.array(env.task.instruction),
-            "task": np.array(env.task.spec.name),
-            "seed": np.array(seed)}
+    arrays = {k: np.stack(v) for k, v in frames.items()}
+    arrays["proprio"] = arrays["proprio"].astype(np.float32)
+    return {**arrays, "cameras": np.array(cameras), "success": np.array(after_success > 0),
+            "instruction": np.array(env.task.instruction), "task": np.array(task), "seed": np.array(seed)}
 
 
 def _collect_job(job: tuple) -> str:
@@ -108,7 +119,7 @@ def _collect_job(job: tuple) -> str:
     path = episode_path(Path(out), task, episode)
     if not path.exists():
         env = make(task, seed=seed, image_size=image_size)
-        save_npz_atomic(path, record_episode(env, seed, noise, post_success_steps))
+        save_npz_atomic(path, record_episode(env, task, seed, noise, post_success_steps))
     return str(path)
 
 
@@ -132,21 +143,38 @@ def _refuse_other_settings(out: Path, settings: dict) -> dict | None:
     return manifest
 
 
-def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int = 64,
+def suite_interface(tasks: list[str]):
+    """The one ``envs.SuiteInterface`` all ``tasks`` share; tasks of suites with different cameras
+    or action sizes cannot share a dataset, and are refused."""
+    from tsmask_lite.envs import interface
+
+    interfaces = {t: interface(t) for t in tasks}
+    if len(set(interfaces.values())) > 1:
+        by_kind = {f"{i.cameras}, {i.action_dim}-D actions": [t for t in tasks if interfaces[t] == i]
+                   for i in set(interfaces.values())}
+        raise ValueError(f"these tasks differ in cameras or action size and cannot share one dataset: {by_kind}; "
+                         "collect each suite into its own --out")
+    return interfaces[tasks[0]]
+
+
+def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int | None = None,
             workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
     """Record ``episodes`` demonstrations per task into ``out`` (resuming; the ``*.tmp.npz`` files a
-    killed run left are removed first), then write the manifest. A rerun must use the folder's
-    settings (seed, noise, image size, post-success steps); the tasks and episodes an earlier run
-    listed stay in the manifest beside this run's."""
+    killed run left are removed first), then write the manifest. ``image_size`` defaults to the
+    suite's. A rerun must use the folder's settings (seed, noise, image size, post-success steps,
+    cameras); the tasks and episodes an earlier run listed stay in the manifest beside this run's."""
     import numpy as np
 
     from tsmask_lite.pipeline.data import SCHEMA_VERSION, load_episode
     from tsmask_lite.tokenizer import ActionNormalizer
 
+    suite = suite_interface(tasks)
+    image_size = suite.image_size if image_size is None else image_size
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     previous = _refuse_other_settings(out, {"seed": seed, "noise": noise, "image_size": image_size,
-                                            "post_success_steps": post_success_steps})
+                                            "post_success_steps": post_success_steps,
+                                            "cameras": list(suite.cameras), "action_dim": suite.action_dim})
     for leftover in out.rglob("*.tmp.npz"):      # half-written episodes of a killed run: never loaded
         leftover.unlink()
     jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps)
@@ -177,6 +205,7 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
         episodes_meta.append({"file": str(path.relative_to(out)), "task": str(ep["task"]), "steps": len(ep["actions"]),
                               "success": bool(ep["success"]), "seed": int(ep["seed"])})
     manifest = {"schema_version": SCHEMA_VERSION, "image_size": image_size, "noise": noise, "seed": seed,
+                "cameras": list(suite.cameras), "action_dim": suite.action_dim,
                 "post_success_steps": post_success_steps,
                 "episodes_per_task": episodes, "tasks": tasks,
                 "normalizer": ActionNormalizer.fit(np.concatenate(actions), method="quantile").to_dict(),
@@ -198,7 +227,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--noise", type=float, default=0.3, help="std of the executed-action noise (DART)")
     parser.add_argument("--post-success-steps", type=int, default=POST_SUCCESS_STEPS,
                         help="steps recorded after the task first succeeds (the release and rise)")
-    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--image-size", type=int, default=None,
+                        help="camera image side in pixels (default: the suite's, 64 for LIBERO-mini, 84 for dmc)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
     parser.add_argument("--config", type=Path, default=None,
@@ -211,15 +241,11 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("give --out DIR to collect demonstrations, or --expert-check")
     require_writable(parser, [args.json], [None if args.expert_check else args.out])   # before any episode runs
     configure_rendering()
-    from tsmask_lite.envs import DMC_SUITE, SUITES, list_tasks
+    from tsmask_lite.envs import SUITES, list_tasks
     tasks = args.tasks or [t for s in SUITES for t in list_tasks(s)]        # default: LIBERO-mini
     unknown = [t for t in tasks if t not in list_tasks()]
     if unknown:
         parser.error(f"unknown task(s) {unknown}; valid tasks: {', '.join(list_tasks())}")
-    dmc = [t for t in tasks if t in list_tasks(DMC_SUITE)]
-    if dmc and not args.expert_check:
-        parser.error(f"the {DMC_SUITE} tasks {dmc} have experts (--expert-check) but no demonstration "
-                     "recording yet: their 9-D joint-velocity actions and single camera are not in the dataset format")
     if args.expert_check:
         results = expert_check(tasks, args.episodes_per_task, args.seed)
         for name, r in results["tasks"].items():
@@ -228,8 +254,11 @@ def main(argv: list[str] | None = None) -> None:
             write_json_atomic(args.json, results)
         return
     start = time.perf_counter()
-    manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size, args.workers,
-                       args.post_success_steps)
+    try:
+        manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size,
+                           args.workers, args.post_success_steps)
+    except ValueError as exc:
+        parser.error(str(exc))
     ok = sum(e["success"] for e in manifest["episodes"])
     print(f"{len(manifest['episodes'])} episodes ({ok} successful) in {args.out} after {time.perf_counter() - start:.0f} s")
 

@@ -1,10 +1,11 @@
 """Demonstration datasets: episode files, their validation, and training windows (T x D chunks).
 
-An episode file (``.npz``, no pickled objects) holds ``front`` and ``wrist`` (n, H, W, 3) uint8,
-``proprio`` (n, P), ``actions`` (n, D) float32, ``qpos`` (n, nq) (the physics state, for exact
-replay in the viewer), ``instruction``, ``task``, ``success`` and ``seed``.
-``manifest.json`` beside the ``episodes/`` folder gives the schema version and the normalisation
-statistics. A training window at step t is the observation at t and the next T actions,
+An episode file (``.npz``, no pickled objects) holds one (n, H, W, 3) uint8 array per camera,
+named in ``cameras`` (LIBERO-mini: ``front`` and ``wrist``; the ``dmc`` tasks: ``front``; a file
+without ``cameras`` has LIBERO-mini's two), ``proprio`` (n, P), ``actions`` (n, D) float32,
+``qpos`` (n, nq) (the physics state, for exact replay in the viewer), ``instruction``, ``task``,
+``success`` and ``seed``. ``manifest.json`` beside the ``episodes/`` folder gives the schema
+version, the cameras and the normalisation statistics. A training window at step t is the observation at t and the next T actions,
 normalised to [-1, 1]; past the episode end the chunk is padded (with the last action) and
 ``valid`` marks which steps are real, so the loss can ignore the padding (the paper's T = 8).
 """
@@ -24,7 +25,13 @@ from tsmask_lite.instruction import InstructionTable, WordTokenizer
 from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
 
 SCHEMA_VERSION = 1
-EPISODE_KEYS = ("front", "wrist", "proprio", "actions", "qpos", "instruction", "task", "success", "seed")
+EPISODE_KEYS = ("proprio", "actions", "qpos", "instruction", "task", "success", "seed")
+DEFAULT_CAMERAS = ("front", "wrist")          # files and manifests written before cameras were recorded
+
+
+def episode_cameras(episode: Mapping[str, np.ndarray]) -> tuple[str, ...]:
+    """The camera names of a loaded episode (its ``cameras`` entry, LIBERO-mini's two if none)."""
+    return tuple(str(c) for c in episode["cameras"]) if "cameras" in episode else DEFAULT_CAMERAS
 
 
 def load_episode(path: str | Path) -> dict[str, np.ndarray]:
@@ -39,13 +46,14 @@ def load_episode(path: str | Path) -> dict[str, np.ndarray]:
             data = {k: f[k] for k in f.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ValueError(f"episode file {path} is corrupt or truncated: {exc}") from exc
-    missing = [k for k in EPISODE_KEYS if k not in data]
+    cameras = episode_cameras(data)
+    missing = [k for k in (*cameras, *EPISODE_KEYS) if k not in data]
     if missing:
         raise ValueError(f"episode file {path} lacks {missing}")
     n = len(data["actions"])
-    if n == 0 or any(len(data[k]) != n for k in ("front", "wrist", "proprio", "qpos")):
+    if n == 0 or any(len(data[k]) != n for k in (*cameras, "proprio", "qpos")):
         raise ValueError(f"episode file {path}: images, proprio and actions disagree in length or are empty")
-    if data["front"].dtype != np.uint8 or data["front"].ndim != 4:
+    if any(data[c].dtype != np.uint8 or data[c].ndim != 4 or data[c].shape[-1] != 3 for c in cameras):
         raise ValueError(f"episode file {path}: images must be uint8 (n, H, W, 3)")
     if not np.isfinite(data["actions"]).all() or not np.isfinite(data["proprio"]).all():
         raise ValueError(f"episode file {path} holds NaN or inf actions or proprioception")
@@ -62,7 +70,7 @@ def manifest_fingerprint(manifest: dict) -> str:
 class DemonstrationDataset(torch.utils.data.Dataset):
     """Training windows over every step of every episode listed in ``root/manifest.json``.
 
-    Item: ``front``, ``wrist`` (3, H, W) uint8; ``instruction_ids``, ``instruction_padding``;
+    Item: one (3, H, W) uint8 image per camera in ``cameras``; ``instruction_ids``, ``instruction_padding``;
     ``proprio`` (P,) float; ``actions`` (T, D) normalised to [-1, 1]; ``tokens`` (T, D) int64;
     ``valid`` (T,) bool, False on padding past the episode end. ``batch(indices)`` gathers many
     windows at once (the training loop's fast path); ``select(entry)`` keeps a subset of the
@@ -92,13 +100,18 @@ class DemonstrationDataset(torch.utils.data.Dataset):
                         if (e["success"] or not only_successful) and (select is None or select(e))]
         if not self.entries:
             raise ValueError(f"{manifest_path}: no episodes left after filtering")
+        self.cameras = tuple(self.manifest.get("cameras", DEFAULT_CAMERAS))
         self.episodes = [load_episode(self.root / e["file"]) for e in self.entries]
+        for entry, ep in zip(self.entries, self.episodes):
+            if episode_cameras(ep) != self.cameras:
+                raise ValueError(f"{self.root / entry['file']} has cameras {episode_cameras(ep)}, "
+                                 f"the manifest says {self.cameras}")
         lengths = np.array([len(ep["actions"]) for ep in self.episodes])
         self.episode_of = np.repeat(np.arange(len(lengths)), lengths)
         firsts = np.cumsum(lengths) - lengths                                # first frame of each episode
         self.start = np.repeat(firsts, lengths)                              # first frame of each frame's episode
         self.end = self.start + lengths[self.episode_of]                     # one past its last frame
-        self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in ("front", "wrist", "proprio")}
+        self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in (*self.cameras, "proprio")}
         for ep, first, n in zip(self.episodes, firsts, lengths):
             ep.update({k: v[first:first + n] for k, v in self.frames.items()})   # views: one copy of the images in memory
         self.actions = self.normalizer.normalize(
@@ -124,7 +137,7 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         valid = steps < self.end[idx, None]
         chunk = self.actions[np.minimum(steps, self.end[idx, None] - 1)]
         episode = torch.from_numpy(self.episode_of[idx])
-        images = {k: torch.from_numpy(self.frames[k][idx]).permute(0, 3, 1, 2).contiguous() for k in ("front", "wrist")}
+        images = {k: torch.from_numpy(self.frames[k][idx]).permute(0, 3, 1, 2).contiguous() for k in self.cameras}
         return {**images, "instruction_ids": self.instruction_ids[episode],
                 "instruction_padding": self.instruction_padding[episode],
                 "proprio": torch.from_numpy(self.frames["proprio"][idx].astype(np.float32)),

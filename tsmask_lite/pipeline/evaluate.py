@@ -1,4 +1,4 @@
-"""``python -m tsmask_lite.evaluate``: success rates of a trained policy on the LIBERO-mini tasks.
+"""``python -m tsmask_lite.evaluate``: success rates of a trained policy on the course's tasks.
 
 ``--checkpoint PATH --episodes-per-task N --seed S --json OUT [--suites ...] [--rollouts DIR]
 [--videos DIR] [--workers K]`` runs the policy on N fresh layouts of every task and writes
@@ -22,7 +22,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from tsmask_lite.envs import DMC_SUITE, SUITES, list_tasks, make
+from tsmask_lite.envs import DMC_SUITE, SUITES, interface, list_tasks, make, succeeded
+from tsmask_lite.envs.dmc import SUCCESS_REWARD, SUCCESS_STEPS
 from tsmask_lite.envs.tasks import MAX_STEP
 from tsmask_lite.pipeline.collect import episode_seed
 from tsmask_lite.pipeline.policy import ChunkController, TSMaskPolicy
@@ -56,14 +57,21 @@ def chunk_path(tcp: np.ndarray, chunk: np.ndarray) -> np.ndarray:
 
 def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel: int = 8,
                  record: bool = False, generator: torch.Generator | None = None) -> list[dict]:
-    """Run the policy on ``task`` at each layout seed, ``parallel`` environments at a time.
+    """Run the policy on ``task`` at each layout seed, ``parallel`` environments at a time, each
+    rendering the policy's cameras at the policy's image size.
 
-    Each result: ``success``, ``steps``, ``seed``, ``diagnosis`` (``StageTracker.report`` at the end)
-    and, with ``record``, the episode arrays in the format of ``tsmask_lite.pipeline.data`` (images, proprio,
-    actions, qpos, ...) plus ``predicted_path`` (n, T + 1, 3), the end-effector path of the chunk in
-    force at each step.
+    Each result: ``success``, ``steps``, ``seed``, ``episode_return`` (the sum of the task's rewards),
+    ``diagnosis`` (``StageTracker.report``, or ``RewardTracker.report`` on a ``dmc`` task, at the end)
+    and, with ``record``, the episode arrays in the format of ``tsmask_lite.pipeline.data`` (images,
+    proprio, actions, qpos, ...) plus, on LIBERO-mini, ``predicted_path`` (n, T + 1, 3), the
+    end-effector path of the chunk in force at each step.
     """
-    envs = [make(task, seed=int(s)) for s in seeds[:max(1, min(parallel, len(seeds)))]]
+    cameras = interface(task).cameras
+    if set(cameras) != set(policy.cameras):
+        raise ValueError(f"the policy reads cameras {policy.cameras}, task {task} gives {cameras}: "
+                         "it was trained on another suite")
+    cartesian = task not in list_tasks(DMC_SUITE)      # LIBERO-mini's actions are end-effector deltas
+    envs = [make(task, seed=int(s), image_size=policy.image_size) for s in seeds[:max(1, min(parallel, len(seeds)))]]
     results = []
     for start in range(0, len(seeds), len(envs)):
         wave = list(seeds[start:start + len(envs)])
@@ -72,11 +80,11 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
         for env, seed in zip(envs, wave):
             env.random_state.seed(int(seed))
             timesteps.append(env.reset())
-            trackers.append(StageTracker(env))
-            logs.append({k: [] for k in ("front", "wrist", "proprio", "actions", "qpos", "predicted_path")})
+            trackers.append(StageTracker(env) if cartesian else RewardTracker(env))
+            logs.append({k: [] for k in (*cameras, "proprio", "actions", "qpos", *(("predicted_path",) * cartesian))})
         controller = ChunkController(policy, len(wave), generator)
         instructions = [env.task.instruction for env in envs[:len(wave)]]
-        done, steps = [False] * len(wave), [0] * len(wave)
+        done, steps, returns = [False] * len(wave), [0] * len(wave), [0.0] * len(wave)
         while not all(done):
             observations = [ts.observation for ts in timesteps]
             actions = controller.act(observations, instructions, active=[not d for d in done])
@@ -85,30 +93,32 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
                     continue
                 if record:
                     log = logs[i]
-                    for key in ("front", "wrist", "proprio"):
+                    for key in (*cameras, "proprio"):
                         log[key].append(np.asarray(observations[i][key]).copy())
                     log["actions"].append(actions[i])
                     log["qpos"].append(env.physics.data.qpos.copy())
-                    log["predicted_path"].append(chunk_path(observations[i]["proprio"][:3], controller.chunks[i]))
+                    if cartesian:
+                        log["predicted_path"].append(chunk_path(observations[i]["proprio"][:3], controller.chunks[i]))
                 timesteps[i] = env.step(actions[i])
                 trackers[i].update()
                 steps[i] += 1
+                returns[i] += timesteps[i].reward or 0.0
                 done[i] = timesteps[i].last()
         for i, (env, seed) in enumerate(zip(envs, wave)):
-            result = {"success": bool(env.task.success(env.physics)), "steps": steps[i], "seed": int(seed),
-                      "diagnosis": trackers[i].report()}
+            result = {"success": succeeded(env), "steps": steps[i], "seed": int(seed),
+                      "episode_return": float(returns[i]), "diagnosis": trackers[i].report()}
             if record:
                 result.update({k: np.stack(v) for k, v in logs[i].items()})
                 result.update(instruction=np.array(env.task.instruction), task=np.array(task),
-                              success_flag=np.array(result["success"]))
+                              cameras=np.array(cameras), success_flag=np.array(result["success"]))
             results.append(result)
     return results
 
 
 def save_rollout(path: str | Path, result: dict) -> Path:
     """Write one recorded rollout as an episode file the viewer and ``load_episode`` read."""
-    arrays = {k: result[k] for k in ("front", "wrist", "proprio", "actions", "qpos", "instruction", "task",
-                                     "predicted_path")}
+    arrays = {k: result[k] for k in (*result["cameras"], "cameras", "proprio", "actions", "qpos", "instruction",
+                                     "task", "predicted_path") if k in result}
     arrays.update(success=result["success_flag"], seed=np.array(result["seed"]))
     return save_npz_atomic(path, arrays)
 
@@ -165,6 +175,22 @@ class StageTracker:
         return {"stages": stages, "other_cubes_moved": moved}
 
 
+class RewardTracker:
+    """``StageTracker``'s counterpart on the ``dmc`` tasks, whose state is judged by their reward:
+    the episode's best reward and the return so far."""
+
+    def __init__(self, env) -> None:
+        self.env, self.best = env, 0.0
+
+    def update(self) -> None:
+        """Fold in the reward of the state now (call after every step)."""
+        self.best = max(self.best, float(self.env.task.get_reward(self.env.physics)))
+
+    def report(self) -> dict:
+        """The best reward reached and the return, each rounded."""
+        return {"best_reward": round(self.best, 3), "episode_return": round(float(self.env.episode_return), 2)}
+
+
 def diagnose(task: str, seed: int, qpos: np.ndarray) -> dict:
     """What happened in a recorded episode (``qpos`` per step), replayed: ``StageTracker.report`` at
     its last recorded state (a recording holds the state before each action, so one step short of
@@ -186,7 +212,10 @@ def diagnose(task: str, seed: int, qpos: np.ndarray) -> dict:
 
 
 def describe(diagnosis: dict) -> str:
-    """One line of plain words for a ``diagnose`` result."""
+    """One line of plain words for a ``diagnose`` result (or a ``RewardTracker`` report)."""
+    if "stages" not in diagnosis:
+        return (f"the reward peaked at {diagnosis['best_reward']:.2f} (success needs {SUCCESS_REWARD} for "
+                f"{SUCCESS_STEPS} steps); return {diagnosis['episode_return']:.1f}")
     parts = []
     for st in diagnosis["stages"]:
         if st["done"]:
@@ -211,12 +240,14 @@ def stage_confusion(diagnosis: dict) -> bool:
     goal is a placing miss, not a confusion, even where the two goals are close (a cube on the plate)."""
     return any(not st["done"] and st["ever_lifted"] and st.get("nearest_earlier_goal_m") is not None
                and st["nearest_earlier_goal_m"] < STAGE_CONFUSION_RADIUS_M
-               and st["distance_to_goal_m"] > 2 * STAGE_CONFUSION_RADIUS_M for st in diagnosis["stages"])
+               and st["distance_to_goal_m"] > 2 * STAGE_CONFUSION_RADIUS_M for st in diagnosis.get("stages", ()))
 
 
 def failure_kind(diagnosis: dict) -> str:
     """The class of a failed episode, by its first stage not done at the end: its cube never picked
     up, or lifted and left off its goal; ``"every stage done"`` when none is left (a timing miss)."""
+    if "stages" not in diagnosis:
+        return "reward streak not reached"
     for st in diagnosis["stages"]:
         if not st["done"]:
             what = "never picked up" if not st["ever_lifted"] else "lifted, left off the goal"
@@ -229,7 +260,7 @@ def summarise(outcomes: dict[str, list[bool]]) -> dict:
     tasks = {name: float(np.mean(o)) for name, o in outcomes.items()}
     intervals = {name: wilson_interval(int(sum(o)), len(o)) for name, o in outcomes.items()}
     suites = {}
-    for suite in SUITES:
+    for suite in (*SUITES, DMC_SUITE):
         pooled = [x for name, o in outcomes.items() if name.split("/")[0] == suite for x in o]
         if pooled:
             suites[suite] = float(np.mean(pooled))
@@ -277,6 +308,15 @@ def paired_comparison(a: dict, b: dict) -> dict:
     return {**counts, "p_value": min(1.0, 2 * tail)}
 
 
+def trained_tasks(checkpoint: str | Path) -> list[str]:
+    """The tasks a checkpoint was trained on, as its header lists them (in ``list_tasks`` order);
+    LIBERO-mini's four suites for a checkpoint that lists none."""
+    from tsmask_lite.utils.checkpoint import load_checkpoint
+
+    listed = set(load_checkpoint(checkpoint)[1].get("training", {}).get("tasks", ()))
+    return [t for t in list_tasks() if t in listed] or [t for s in SUITES for t in list_tasks(s)]
+
+
 def _evaluate_task(job: tuple) -> tuple[str, list[dict]]:
     checkpoint, task, seeds, parallel, record, decoding, threads = job
     torch.set_num_threads(threads)
@@ -295,9 +335,6 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
     unknown = [t for t in tasks if t not in all_tasks]
     if unknown:
         raise ValueError(f"unknown task(s) {unknown}; valid tasks: {', '.join(all_tasks)}")
-    dmc = [t for t in tasks if t in list_tasks(DMC_SUITE)]
-    if dmc:
-        raise ValueError(f"no policy is trained for the {DMC_SUITE} tasks {dmc} yet; evaluate LIBERO-mini tasks")
     record = rollouts is not None or videos is not None
     policy, _ = TSMaskPolicy.load(checkpoint, **(decoding or {}))       # a bad file fails here, before any worker
     settings = {"num_iters": policy.num_iters, "execute": policy.execute, "greedy": policy.greedy,
@@ -332,6 +369,7 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
     summary = summarise(outcomes)
     summary.update(seed=seed, episodes_per_task=episodes_per_task, checkpoint=str(checkpoint), decoding=settings,
                    mean_steps={t: float(np.mean([ep["steps"] for ep in results[t]])) for t in tasks},
+                   mean_return={t: float(np.mean([ep["episode_return"] for ep in results[t]])) for t in tasks},
                    failed_seeds={t: [ep["seed"] for ep in results[t] if not ep["success"]] for t in tasks},
                    failures={t: [{"seed": ep["seed"], "what": describe(ep["diagnosis"]), **ep["diagnosis"]}
                                  for ep in results[t] if not ep["success"]] for t in tasks},
@@ -348,8 +386,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", type=Path, required=True, help="a policy.safetensors")
     parser.add_argument("--episodes-per-task", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--suites", nargs="*", default=None, choices=SUITES, help="default: all four")
-    parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: those of --suites)")
+    parser.add_argument("--suites", nargs="*", default=None, choices=(*SUITES, DMC_SUITE),
+                        help="default: the checkpoint's training tasks")
+    parser.add_argument("--tasks", nargs="*", default=None,
+                        help="task names (default: those of --suites, else the tasks the checkpoint was trained on, "
+                             "else LIBERO-mini's four suites)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument("--rollouts", type=Path, default=None, help="save every episode here (for the viewer)")
     parser.add_argument("--videos", type=Path, default=None, help="save one MP4 per task here")
@@ -369,12 +410,13 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--temperature must be a positive number, got {args.temperature}")
     require_writable(parser, [args.json], [args.rollouts, args.videos])      # before the episodes run
     configure_rendering()
-    tasks = args.tasks or [t for s in (args.suites or SUITES) for t in list_tasks(s)]
     decoding = {k: v for k, v in (("num_iters", args.num_iters), ("execute", args.execute),
                                   ("temperature", args.temperature)) if v is not None}
     if args.decode is not None:
         decoding["greedy"] = args.decode == "greedy"
     try:
+        tasks = args.tasks or ([t for s in args.suites for t in list_tasks(s)] if args.suites
+                               else trained_tasks(args.checkpoint))
         summary = evaluate(args.checkpoint, tasks, args.episodes_per_task, args.seed, args.parallel, args.workers,
                            args.rollouts, args.videos, decoding)
     except (ValueError, FileNotFoundError) as exc:

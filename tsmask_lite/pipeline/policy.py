@@ -1,7 +1,7 @@
 r"""The TS-Mask policy: observation and instruction in, a T x D chunk of real actions out.
 
 The pieces from the earlier notebooks joined into one controller (paper, Fig. "Overview"): the
-lite VLM encodes both cameras, the instruction and the proprioception once per chunk; the
+lite VLM encodes the cameras (``front`` and ``wrist`` on LIBERO-mini), the instruction and the proprioception once per chunk; the
 Discrete Diffusion Action Expert fills the T x D token grid in I ReMask iterations with the VLM's
 per-layer task/AQ keys and values cached; the uniform tokenizer's bin centres and the dataset's
 normaliser turn tokens back into actions, :math:`a = \mathrm{unnorm}(c_{q})`.
@@ -33,8 +33,6 @@ from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.utils.runtime import code_version
 from tsmask_lite.vlm import LiteVLM, VLMConfig
 
-CAMERAS = ("front", "wrist")
-
 
 def build_model(vlm: VLMConfig, expert: ExpertConfig) -> TSMaskModel:
     """A TS-Mask model (lite VLM + action expert) from its two configs."""
@@ -65,18 +63,30 @@ class TSMaskPolicy:
         self.num_iters, self.execute, self.greedy, self.temperature = num_iters, execute, greedy, temperature
 
     @property
+    def cameras(self) -> tuple[str, ...]:
+        """The camera observations the policy reads."""
+        return tuple(self.model.backbone.config.cameras)
+
+    @property
+    def image_size(self) -> int:
+        """The side of the square camera images the policy reads."""
+        return int(self.model.backbone.config.image_size)
+
+    @property
     def T(self) -> int:
         """Chunk length."""
         return self.model.T
 
     def observation_batch(self, observations: Sequence[Mapping[str, np.ndarray]],
                           instructions: Sequence[str]) -> dict[str, torch.Tensor]:
-        """Stack dm_control observations (``front``, ``wrist`` H x W x 3 uint8, ``proprio``) and
+        """Stack dm_control observations (the model's cameras, H x W x 3 uint8, and ``proprio``) and
         instructions into the VLM's input batch."""
         if len(observations) != len(instructions) or not observations:
             raise ValueError(f"give one instruction per observation (got {len(observations)} and {len(instructions)})")
         batch = {}
-        for cam in CAMERAS:
+        for cam in self.cameras:
+            if cam not in observations[0]:
+                raise ValueError(f"the policy reads camera {cam!r}, the observation has {sorted(observations[0])}")
             # dm_control renders can have negative strides: copy before torch.from_numpy
             images = np.stack([np.ascontiguousarray(o[cam]) for o in observations])
             if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:

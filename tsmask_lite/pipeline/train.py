@@ -49,7 +49,7 @@ from tsmask_lite.instruction import InstructionTable
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.pipeline.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
 from tsmask_lite.pipeline.data import DemonstrationDataset
-from tsmask_lite.pipeline.policy import CAMERAS, TSMaskPolicy, build_model
+from tsmask_lite.pipeline.policy import TSMaskPolicy, build_model
 from tsmask_lite.pipeline.weight_average import WeightAverage
 from tsmask_lite.utils.atomic import atomic_path, require_writable, write_json_atomic
 from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
@@ -123,8 +123,8 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
     m = config.model
     proprio_dim = dataset.frames["proprio"].shape[1]
     proprio_mean, proprio_std = dataset.proprio_statistics()
-    vlm = VLMConfig(vocab_size=dataset.words.size, max_words=dataset.words.max_len, cameras=CAMERAS,
-                    image_size=dataset.frames["front"].shape[1], image_grid=m.image_grid,
+    vlm = VLMConfig(vocab_size=dataset.words.size, max_words=dataset.words.max_len, cameras=dataset.cameras,
+                    image_size=dataset.frames[dataset.cameras[0]].shape[1], image_grid=m.image_grid,
                     channels=m.channels, proprio_dim=proprio_dim, width=m.width,
                     num_layers=m.num_layers, num_heads=m.num_heads,
                     num_action_queries=m.num_action_queries, film=m.film,
@@ -375,7 +375,7 @@ def _training_step(run: _Run) -> dict[str, float]:
         group["lr"] = lr
     idx = run.sampler(bs * run.world, run.generator)
     batch = run.train_set.batch(idx[run.rank * bs:(run.rank + 1) * bs].numpy())
-    for cam in CAMERAS:
+    for cam in run.train_set.cameras:
         batch[cam] = random_shift(batch[cam], config.data.augment_shift, run.local)
     losses = run.runner({k: v.to(run.device) for k, v in batch.items()}, run.local)
     run.optimizer.zero_grad(set_to_none=True)
@@ -426,6 +426,7 @@ def _finish(run: _Run, out: Path, command: str | None, version: str) -> None:
                 "torch_threads": torch.get_num_threads(), "processes": run.world,
                 "train_windows": len(run.train_set), "train_episodes": len(run.train_set.episodes),
                 "dataset_sha256": run.train_set.fingerprint,
+                "tasks": list(dict.fromkeys(e["task"] for e in run.train_set.entries)),
                 "final": run.log[-1] if run.log else {},
                 "command": command or "python -m tsmask_lite.train", "code_version": version}
         run.policy.save(out / "policy.safetensors", training=info)

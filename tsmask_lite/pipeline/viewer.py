@@ -2,14 +2,15 @@
 
 ``RolloutViewer`` serves one or more episode files on 127.0.0.1 (unless told otherwise): the MuJoCo
 scene, a timeline slider, play/pause and speed, an episode picker, the instruction and the success
-flag, the front and wrist images of the current step, and optionally a predicted action chunk per
+flag, the camera images of the current step (front and wrist on LIBERO-mini), and optionally a predicted action chunk per
 step drawn as a 3D path of the end effector. ``stop()`` frees the port. ``export_html`` writes a
 self-contained HTML replay (viser's scene serializer) for notebooks.
 
 Episodes replay exactly: each file stores the physics state (``qpos``) of every step, which is set
 and pushed through MuJoCo's kinematics; nothing is re-simulated. The bin and the plate are not in
-``qpos``: the task places them per layout seed through the model's body poses, so the viewer takes
-those from the task's environment reset at the file's ``seed`` (``layout_body_poses``).
+``qpos`` (nor dm_control's pedestal and target site): the task places them per layout seed through
+the model's body and site poses, so the viewer takes those from the task's environment reset at the
+file's ``seed`` (``layout_poses``).
 
 The scene follows MuJoCo's renderer, so it looks like the camera images (mjviser's own scene
 does not: its meshes get glTF's default metallic material with colours read as linear, under
@@ -43,7 +44,7 @@ import viser
 from mjviser.conversions import create_primitive_mesh, create_site_mesh, mujoco_mesh_to_trimesh
 
 from tsmask_lite.envs import make
-from tsmask_lite.pipeline.data import load_episode
+from tsmask_lite.pipeline.data import episode_cameras, load_episode
 from tsmask_lite.utils.atomic import atomic_path
 
 CAMERA_POSITION = (0.0, -0.75, 0.6)
@@ -129,16 +130,18 @@ def _add_lights(server: viser.ViserServer, model: mujoco.MjModel, data: mujoco.M
                                         penumbra=1.0, decay=0.0, direction=direction, position=pos)
 
 
+LAYOUT_FIELDS = ("body_pos", "body_quat", "site_pos")
+
+
 @functools.lru_cache(maxsize=64)
-def layout_body_poses(task: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """The model's ``body_pos`` and ``body_quat`` (read-only) at layout ``seed`` of ``task``, as the
-    episode recorded at that seed had them (the environment seeded and reset, as collection and
-    evaluation do)."""
+def layout_poses(task: str, seed: int) -> tuple[np.ndarray, ...]:
+    """The model's ``LAYOUT_FIELDS`` (read-only) at layout ``seed`` of ``task``, as the episode
+    recorded at that seed had them (the environment seeded and reset, as collection and evaluation do)."""
     env = make(task, seed=seed)
     env.random_state.seed(seed)
     env.reset()
     model = env.physics.model.ptr
-    poses = model.body_pos.copy(), model.body_quat.copy()
+    poses = tuple(getattr(model, field).copy() for field in LAYOUT_FIELDS)
     for array in poses:
         array.flags.writeable = False
     return poses
@@ -153,8 +156,7 @@ class _Scene:
         self.task, self.seed = task, int(seed)
         self.physics = env.physics
         self.model, self.data = env.physics.model.ptr, env.physics.data.ptr
-        self.model.body_pos[:], self.model.body_quat[:] = layout_body_poses(task, self.seed)
-        self.tcp_site = env.task.robot.tcp.full_identifier
+        self._set_layout_fields()
         self.server = server
         model, data = self.model, self.data
         mujoco.mj_kinematics(model, data)
@@ -182,9 +184,13 @@ class _Scene:
         if int(seed) == self.seed:
             return
         self.seed = int(seed)
-        self.model.body_pos[:], self.model.body_quat[:] = layout_body_poses(self.task, self.seed)
+        self._set_layout_fields()
         mujoco.mj_kinematics(self.model, self.data)
         self._update(self.frames)
+
+    def _set_layout_fields(self) -> None:
+        for field, values in zip(LAYOUT_FIELDS, layout_poses(self.task, self.seed)):
+            getattr(self.model, field)[:] = values
 
     def set_qpos(self, qpos: np.ndarray) -> None:
         self.data.qpos[:] = qpos
@@ -237,8 +243,7 @@ class RolloutViewer:
         self.play_button = gui.add_button("play / pause")
         self.speed = gui.add_slider("speed (x real time)", min=0.25, max=4.0, step=0.25, initial_value=1.0)
         first = self.episodes[0]
-        self.front = gui.add_image(first["front"][0], label="front")
-        self.wrist = gui.add_image(first["wrist"][0], label="wrist")
+        self.images = {cam: gui.add_image(first[cam][0], label=cam) for cam in episode_cameras(first)}
         self.picker.on_update(lambda _: self.select(names.index(self.picker.value)))
         self.slider.on_update(lambda _: self.show(int(self.slider.value)))
         self.play_button.on_click(lambda _: self.toggle())
@@ -296,8 +301,9 @@ class RolloutViewer:
             if int(self.slider.value) != t:
                 self.slider.value = t          # keeps the timeline in step when called from code
             self._scene(str(ep["task"])).set_qpos(ep["qpos"][t])
-            self.front.image = ep["front"][t]
-            self.wrist.image = ep["wrist"][t]
+            for cam, handle in self.images.items():
+                if cam in ep:
+                    handle.image = ep[cam][t]
             paths = self.predicted[self.current]
             if paths is not None and paths[t] is not None:
                 self.server.scene.add_spline_catmull_rom("/predicted_chunk", points=np.asarray(paths[t]),
