@@ -89,7 +89,7 @@ def _copy_replays(app, exception) -> None:
     (out / "index.html").write_text(
         '<!doctype html>\n<html lang="en"><head><meta charset="utf-8"><title>3D replays</title></head>\n'
         '<body style="font-family: sans-serif; max-width: 48em; margin: 2em auto">\n'
-        '<h1>3D replays</h1>\n<p>Self-contained viser pages that the notebooks (05 and 07) wrote while this book '
+        '<h1>3D replays</h1>\n<p>Self-contained viser pages that the notebooks (05, 07 and 08) wrote while this book '
         'was built; each opens in the browser without a server. '
         '<a href="../book/index.html">Back to the contents</a>.</p>\n'
         f"<ul>\n{body}\n</ul>\n</body></html>\n", encoding="utf-8")

@@ -88,7 +88,7 @@ def _html(book: Path, page: str) -> str:
 
 
 def test_every_notebook_is_a_chapter_in_order_with_previous_and_next(book):
-    assert len(NOTEBOOKS) == 8 and NOTEBOOKS[0] == "00_welcome"
+    assert len(NOTEBOOKS) == 9 and NOTEBOOKS[0] == "00_welcome"
     assert 'url=book/index.html' in _html(book, "index.html"), "the site's index.html leads to the contents"
     contents = _html(book, "book/index.html")
     linked = re.findall(r'href="\.\./notebooks/(\d\d_\w+)\.html"', contents)
@@ -118,10 +118,10 @@ def test_the_3d_replays_are_in_the_book(book):
     listing = _html(book, "replays/index.html")
     assert 'href="../replays/index.html"' in _html(book, "book/index.html"), "the contents link the replays"
     replays = re.findall(r'<li><a href="([^"]+\.html)">', listing)
-    assert len(replays) >= 2, f"notebooks 05 and 07 each write a replay; the list has {replays}"
+    assert len(replays) >= 3, f"notebooks 05, 07 and 08 each write a replay; the list has {replays}"
     for name in replays:
         assert "__VISER_EMBED_DATA__" in _html(book, f"replays/{name}"), f"{name} is not a viser replay"
-    for name in ("05_dm_control_tasks", "07_evaluate_and_view"):
+    for name in ("05_dm_control_tasks", "07_evaluate_and_view", "08_dm_control_own_tasks"):
         page = _html(book, f"notebooks/{name}.html")
         assert "<iframe srcdoc=" in page and "__VISER_EMBED_DATA__" in page, f"{name}: the embedded replay is missing"
 

@@ -273,3 +273,31 @@ def test_mcnemar_checker():
     assert "at most 1" in check_mcnemar(uncapped).message
     assert check_mcnemar(chi_square).status == "wrong"
     assert "solved by one run only" in check_mcnemar(swapped).message
+
+
+def test_first_success_checker():
+    from tsmask_lite.course.exercises import check_first_success
+
+    assert check_first_success(solutions.first_success).passed
+    assert check_first_success(stub).status == "not attempted yet"
+
+    def strictly_above(rewards):
+        streak = 0
+        for k, r in enumerate(rewards, 1):
+            streak = streak + 1 if r is not None and r > 0.9 else 0
+            if streak == 10:
+                return k
+        return None
+
+    def total_not_consecutive(rewards):
+        count = 0
+        for k, r in enumerate(rewards, 1):
+            count += r is not None and r >= 0.9
+            if count == 10:
+                return k
+        return None
+
+    assert "at least" in check_first_success(strictly_above).message
+    assert "restarts the count" in check_first_success(total_not_consecutive).message
+    zero_based = check_first_success(lambda r: None if solutions.first_success(r) is None else solutions.first_success(r) - 1)
+    assert "count steps from 1" in zero_based.message

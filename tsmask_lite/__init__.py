@@ -35,4 +35,5 @@ COURSE_MAP = [
     ("05_dm_control_tasks", "LIBERO-mini tasks, viewer"),
     ("06_train_policy", "train the policy"),
     ("07_evaluate_and_view", "evaluate, 3D rollouts"),
+    ("08_dm_control_own_tasks", "dm_control's Jaco-arm tasks"),
 ]

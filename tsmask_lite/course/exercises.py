@@ -5,8 +5,8 @@ A student fills a small function in a notebook and passes it to a ``check_*`` he
 ``NotImplementedError``, so the notebook runs top to bottom either way. Each checker compares the
 student's function with the library's own implementation (``UniformActionTokenizer.encode``,
 ``masking.temporal_stage``, ``BridgeAttention``, ``decoding.remask_decode``, ``PickPlaceTask.stage_done``,
-``losses.masked_token_loss``, ``pipeline.evaluate.wilson_interval`` and ``paired_comparison``) on probes
-that no rounding decides; worked answers, written as a student would, are in ``course/solutions.py``.
+``losses.masked_token_loss``, ``pipeline.evaluate.wilson_interval`` and ``paired_comparison``,
+``envs.dmc.SuccessTracker``) on probes that no rounding decides; worked answers, written as a student would, are in ``course/solutions.py``.
 Modules that need MuJoCo or the pipeline are imported inside the checkers that use them, so that
 importing this module stays light.
 """
@@ -500,3 +500,42 @@ def check_mcnemar(mcnemar: Callable[[list, list], tuple[int, int, float]]) -> Ch
                 hint = ": under no difference each discordant layout is a fair coin: Binomial(a_only + b_only, 1/2)"
             return CheckResult(WRONG, f"{label}: p = {p_value:.6g}, expected {want['p_value']:.6g}{hint}")
     return CheckResult(CORRECT, f"all {len(probes)} paired comparisons match paired_comparison.")
+
+
+def _reward_probes() -> list[tuple[list[float | None], str]]:
+    """Reward sequences of dm_control episodes: a streak from the first step, exactly the threshold,
+    a dip that restarts the count, a first step without reward (dm_env's None), one never long enough."""
+    rng = np.random.default_rng(0)
+    climb = np.clip(np.linspace(0.0, 1.2, 60) + rng.normal(0, 0.03, 60), 0, 1).round(3).tolist()
+    return [([0.95] * 12, "a streak from the first step"),
+            ([0.9] * 10, "exactly 0.9 for 10 steps"),
+            ([0.95] * 9 + [0.5] + [0.92] * 10, "9 steps, a dip, then 10"),
+            ([None] + [1.0] * 10, "the reset's reward None, then 10 at 1.0"),
+            ([0.95] * 9 + [0.2] * 5, "9 steps only"),
+            ([0.1, 0.3, 0.89, 0.899] * 5, "never at 0.9"),
+            (climb, "a noisy climb to 1.0")]
+
+
+def check_first_success(first_success: Callable[[list], int | None]) -> CheckResult:
+    """Check a student's ``first_success(rewards)``: the number of steps after which a ``dmc`` episode
+    has succeeded (reward at least 0.9 for 10 consecutive steps), or None, against
+    ``envs.dmc.SuccessTracker`` folding in the same rewards."""
+    from tsmask_lite.envs.dmc import SUCCESS_REWARD, SUCCESS_STEPS, SuccessTracker
+
+    probes = _reward_probes()
+    for rewards, label in probes:
+        tracker = SuccessTracker()
+        want = next((k + 1 for k, r in enumerate(rewards) if tracker.update(r)), None)
+        got, failed = _attempt(first_success, (list(rewards),), f"first_success ({label})")
+        if failed:
+            return failed
+        if got != want:
+            hint = ""
+            if want is not None and got == want - 1:
+                hint = ": count steps from 1 (the step that completes the streak)"
+            elif label.startswith("exactly"):
+                hint = f": a reward equal to {SUCCESS_REWARD} counts (at least, not more than)"
+            elif "dip" in label:
+                hint = f": a step below {SUCCESS_REWARD} restarts the count; {SUCCESS_STEPS} must be consecutive"
+            return CheckResult(WRONG, f"{label}: returned {got!r}, expected {want!r}{hint}")
+    return CheckResult(CORRECT, f"all {len(probes)} reward sequences agree with SuccessTracker.")

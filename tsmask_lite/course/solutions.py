@@ -101,3 +101,13 @@ def mcnemar(a: list[bool], b: list[bool]) -> tuple[int, int, float]:
     n, k = a_only + b_only, min(a_only, b_only)
     tail = sum(math.comb(n, j) for j in range(k + 1)) / 2 ** n
     return a_only, b_only, min(1.0, 2 * tail)
+
+
+def first_success(rewards: list) -> int | None:
+    """Notebook 08: the step (counted from 1) that completes 10 consecutive rewards of at least 0.9."""
+    streak = 0
+    for step, reward in enumerate(rewards, start=1):
+        streak = streak + 1 if reward is not None and reward >= 0.9 else 0
+        if streak == 10:
+            return step
+    return None

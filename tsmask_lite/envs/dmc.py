@@ -11,8 +11,9 @@ velocities, 9-D, every 0.04 s; an episode lasts 10 s (250 steps).
 
 Observations: ``front`` is dm_control's ``front_close`` camera (84 x 84 by default); ``proprio``
 (24-D) holds the arm joints' sine and cosine (12), their velocities (6), the finger positions (3)
-and the pinch site's position (3). The shadow-casting of the arena's light is switched off, which
-renders faster and changes nothing the reward reads.
+and the pinch site's position (3). The arena's light casts no shadow, the floor reflects nothing
+and images are not multisampled: a 84 x 84 frame then renders about 6 times faster on a CPU, and
+nothing the reward reads changes.
 
 ``DmcExpert`` solves the tasks from privileged state: inverse kinematics for the pinch site
 (``dm_control.utils.inverse_kinematics``), joint-velocity tracking of the solution, then the
@@ -24,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import dm_env
+import mujoco
 import numpy as np
 from dm_control import composer
 from dm_control import manipulation as _manipulation  # noqa: F401  (fills dm_control's task registry)
@@ -122,8 +124,12 @@ def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: b
     ``env.task.instruction`` is its instruction."""
     spec = DMC_TASKS[name]
     task = registry.get_constructor(spec.registry_name)()
-    for light in task.root_entity.mjcf_model.find_all("light"):
+    scene = task.root_entity.mjcf_model
+    for light in scene.find_all("light"):               # rendering only: nothing the reward reads
         light.castshadow = False
+    for material in scene.find_all("material"):
+        material.reflectance = 0
+    scene.visual.quality.offsamples = 0                 # no multisampling
     observables = task.observables
     for obs in observables.values():
         obs.enabled = False
@@ -152,7 +158,8 @@ class DmcExpert:
     GRASP_Z = 0.012          # pinch site above the brick's base when grasping (mid-height of a Duplo)
     REST_Z = 0.02            # the held brick's base above the target site when it is let go
     GAIN, MAX_STEP = 8.0, 0.05
-    CARRY_STEP = 0.02        # the held brick moves in smaller steps (a fast swing shakes it loose)
+    CARRY_STEP = 0.01        # the held brick moves in smaller steps (a fast swing shakes it loose)
+    AIM_TOLERANCE = 0.1      # rad: the hand turned to the brick before it goes down
 
     def __init__(self, env: DmcEnvironment) -> None:
         self.task = env.task
@@ -180,10 +187,32 @@ class DmcExpert:
         return physics.bind(self.task._pedestal.target_site).xpos.copy()
 
     def _aim(self, physics) -> None:
-        """Turn the hand to the brick's yaw, pointing down."""
+        """Turn the hand to the brick's yaw, pointing down; of the two turns that grasp the brick
+        (yaw and yaw + 180 degrees: the fingers swap sides) the place plan takes the one that keeps
+        the hand farther from the pedestal (the fingers otherwise land on it beside the brick)."""
         yaw = transformations.quat_to_euler(self._prop(physics)[1])[2]
-        self.quat = transformations.quat_mul(transformations.euler_to_quat([0, 0, yaw]),
-                                             np.array(workspaces.DOWN_QUATERNION))
+        turns = [transformations.quat_mul(transformations.euler_to_quat([0, 0, yaw + turn]),
+                                          np.array(workspaces.DOWN_QUATERNION)) for turn in (0.0, np.pi)]
+        self.quat = max(turns, key=lambda q: self._clearance(physics, q)) if self.plan == "place" else turns[0]
+
+    def _clearance(self, physics, quat: np.ndarray) -> float:
+        """Horizontal distance (m) from the pedestal's axis to the nearest body of the hand, with the
+        hand at the grasp pose turned to ``quat`` (inverse kinematics on a copy of the state)."""
+        goal = self._prop(physics)[0] + [0, 0, self.GRASP_Z]
+        solution = inverse_kinematics.qpos_from_site_pose(physics, self.site, target_pos=goal, target_quat=quat,
+                                                          joint_names=self.joints, max_steps=100)
+        probe = physics.copy(share_model=True)
+        probe.data.qpos[:] = solution.qpos
+        mujoco.mj_kinematics(probe.model.ptr, probe.data.ptr)
+        hand = probe.bind(self.task.hand.mjcf_model.find_all("body")).xpos
+        axis = physics.bind(self.task._pedestal.target_site).xpos
+        return float(np.min(np.linalg.norm(hand[:, :2] - axis[:2], axis=1)))
+
+    def _turn_error(self, physics) -> float:
+        """Angle (rad) between the hand's orientation and the commanded one."""
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, physics.bind(self.task.hand.tool_center_point).xmat)
+        return 2 * float(np.arccos(min(1.0, abs(np.dot(quat, self.quat)))))
 
     def _arm(self, physics, goal: np.ndarray, quat: np.ndarray | None, max_step: float | None = None) -> np.ndarray:
         tcp = physics.bind(self.task.hand.tool_center_point).xpos
@@ -215,7 +244,8 @@ class DmcExpert:
                 self._aim(physics)
                 self.aim_pending = False
             goal = brick + [0, 0, 0.10]
-            if np.linalg.norm(tcp - goal) < 0.01:
+            if np.linalg.norm(tcp - goal) < 0.01 and (self._turn_error(physics) < self.AIM_TOLERANCE
+                                                      or self.steps - self.since > 60):
                 self._go("down")
         if self.phase == "down":
             goal = brick + [0, 0, self.GRASP_Z]

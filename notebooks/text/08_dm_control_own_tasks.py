@@ -1,0 +1,289 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,text//py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 08 · The method on dm_control's own tasks
+#
+# Every number so far is on LIBERO-mini, a suite this course wrote for itself, with a Cartesian gantry and a
+# suction cup. This notebook runs the same method, unchanged in kind, on tasks nobody here designed:
+# dm_control's manipulation suite, with a Kinova Jaco arm, a three-finger hand, Duplo bricks and rewards written
+# by dm_control's authors.
+#
+# **You will learn**
+# 1. the three `dmc` tasks, their rewards, and how success is defined from a reward;
+# 2. what changes for a real arm: 9-D joint-velocity actions, one camera, a three-finger grasp;
+# 3. how a scripted expert solves them from privileged state (inverse kinematics, velocity tracking);
+# 4. how the policy trained on its demonstrations does, with intervals and episode returns;
+# 5. how to watch a rollout, as a video and in 3D.
+#
+# **Time:** about 1 min in full, under 30 s in fast mode (one evaluation episode; the tables are read from
+# `data/results/`). **Needs:** notebook 05's pipeline (collect, datasets) and notebooks 06-07 (train, evaluate).
+#
+# **In the paper:** the method is shown on LIBERO only. The `libero` package cannot run here (it downloads its
+# scene assets at run time), so dm_control's suite is the course's second, independent benchmark. The code:
+# `tsmask_lite/envs/dmc.py`, `tsmask_lite/envs/__init__.py` (`interface`), `configs/dmc_policy.json`.
+
+# %%
+import html
+import json
+from pathlib import Path
+
+from tsmask_lite.utils.runtime import configure_rendering, fast_mode, seed_everything
+
+MUJOCO_GL = configure_rendering()       # before dm_control is imported
+FAST = fast_mode()                      # TSMASK_FAST=1: one evaluation episode; the tables are read from data/results
+seed_everything(0)
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from IPython.display import HTML, display
+from matplotlib import animation
+
+from tsmask_lite.course.exercises import check_first_success
+from tsmask_lite.course.viz import CYCLE
+from tsmask_lite.envs import LIBERO_MINI, interface, list_tasks, make
+from tsmask_lite.envs.dmc import SUCCESS_REWARD, SUCCESS_STEPS
+from tsmask_lite.pipeline.collect import record_episode
+from tsmask_lite.pipeline.evaluate import run_episodes, save_rollout
+from tsmask_lite.pipeline.policy import TSMaskPolicy
+from tsmask_lite.pipeline.viewer import export_html
+from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
+
+SHIPPED = Path("../data/checkpoints/dmc/policy.safetensors")
+RESULTS = Path("../data/results")
+CACHE = Path("../data/cache/nb08")
+TASKS = list_tasks("dmc")
+print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
+
+# %% [markdown]
+# ## Step 1 · Three tasks, one camera, a real arm
+#
+# `dmc/reach_site`: bring the hand to a red target sphere. `dmc/lift_brick`: lift a Duplo brick. `dmc/place_brick`:
+# put the brick on the one standing on a pedestal. Each is dm_control's own `*_vision` task, built by its own
+# constructor: the arena, the arm, the props, the `front_close` camera and the reward are dm_control's, passed
+# through unchanged. What the course adds is an instruction per task and a `proprio` vector.
+#
+# What a policy sees and does differs from LIBERO-mini. That difference is a property of the suite,
+# `envs.interface(name)`, which collection, training and evaluation read instead of assuming the gantry's.
+
+# %%
+fig, axes = plt.subplots(1, 3, figsize=(10, 3.6))
+for ax, name in zip(axes, TASKS):
+    env = make(name, seed=1, image_size=80)
+    ax.imshow(env.reset().observation["front"])
+    ax.set_title(f"{name}\n\"{env.task.instruction}\"", fontsize=8)
+    ax.set_axis_off()
+plt.show()
+spec = env.action_spec()
+for label, suite in [("LIBERO-mini", LIBERO_MINI), ("dmc", interface(TASKS[0]))]:
+    print(f"{label:>12}: cameras {suite.cameras}, {suite.action_dim}-D actions, {suite.image_size} px by default")
+print("dmc action bounds:", spec.minimum.round(2).tolist(), "to", spec.maximum.round(2).tolist())
+assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front",)
+
+# %% [markdown]
+# The action is dm_control's: six arm joint velocities (rad/s, at most 0.63 or 0.84) and three finger
+# velocities (closing at +5), every 0.04 s, for 10 s (250 steps). There is no end-effector command: to move the
+# hand 1 cm to the left, every joint of the arm moves. The policy uses dm_control's camera at 80 x 80 (its 84 is
+# not a multiple of the lite VLM's 16-pixel grid cells), rendered, not resized.
+#
+# ## Step 2 · From a reward to success
+#
+# dm_control gives a reward in [0, 1] at every step and no success test. The course defines one:
+# **the reward at least 0.9 for 10 consecutive steps**, at which the episode ends (as LIBERO-mini's end on
+# success). For `place_brick` that means the brick held within 5 cm of its target on the pedestal. Beside the
+# success rate the course reports the *episode return*, the sum of the rewards, as dm_control users do.
+#
+# The expert (next step) recorded as a demonstration: its reward per step, and where success is declared.
+
+# %%
+recorded = {}
+for name in TASKS[:2]:
+    env = make(name, seed=0, image_size=80)
+    recorded[name] = record_episode(env, name, seed=7, noise=0.1, post_success_steps=0)
+fig, ax = plt.subplots(figsize=(8, 3))
+for k, (name, episode) in enumerate(recorded.items()):
+    env = make(name, seed=0, image_size=80)
+    env.random_state.seed(7)
+    env.reset()
+    rewards = []
+    for qpos in episode["qpos"][1:]:                  # replay the recorded states; the reward reads the state
+        env.physics.data.qpos[:] = qpos
+        env.physics.forward()
+        rewards.append(env.task.get_reward(env.physics))
+    ax.plot(rewards, color=CYCLE[k], label=name)
+ax.axhline(SUCCESS_REWARD, color="grey", ls="--", lw=1, label=f"{SUCCESS_REWARD}: success after {SUCCESS_STEPS} steps")
+ax.set_xlabel("control step (0.04 s)"); ax.set_ylabel("dm_control's reward"); ax.legend(fontsize=8)
+plt.show()
+for name, episode in recorded.items():
+    print(f"{name}: {len(episode['actions'])} steps, success {bool(episode['success'])}")
+assert all(bool(e["success"]) for e in recorded.values())
+
+# %% [markdown]
+# ## Step 3 · The expert: inverse kinematics, then velocities
+#
+# The demonstrations come from a scripted expert that reads the state (where the brick is): a *privileged*
+# expert, which the policy never sees. Each step it asks `dm_control.utils.inverse_kinematics` for joint angles
+# that put the pinch site (between the fingers) at a goal at most 5 cm away, hand pointing down and turned to the
+# brick, and commands the arm's joint velocities towards that solution $q^\star_t$:
+#
+# $$\dot q_t = \mathrm{clip}\big(k\,(q^\star_t - q_t),\; -\dot q_{\max},\; \dot q_{\max}\big), \qquad k = 8\ \mathrm{s}^{-1}.$$
+#
+# The phases: above the brick, down, close the fingers, then lift, or carry and lower onto the pedestal, open.
+# Demonstrations add DART noise to the six arm joint velocities (never to the fingers) and record the clean
+# command, so the data show recoveries.
+
+# %%
+check = json.loads((RESULTS / "dmc_expert_check.json").read_text())
+print("command:", check["command"])
+for name, row in check["tasks"].items():
+    print(f"{name:>16}: {100 * row['success_rate']:5.1f}% of {row['episodes']} layouts, {row['mean_steps']:.0f} steps")
+assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in check["tasks"].values())
+
+# %% [markdown]
+# Placing is the hard one: a finger lands on the pedestal beside the brick, or the brick slips out of the
+# three fingers while it is carried. The policy is trained on the successful demonstrations only.
+#
+# ## Step 4 · What the actions look like now
+#
+# The same tokenizer quantises each normalised dimension into 256 bins. The lift demonstration's nine dimensions
+# over time: the arm joints move together and smoothly, the fingers switch between open and closed, a binary
+# dimension as LIBERO-mini's suction was.
+
+# %%
+actions = recorded["dmc/lift_brick"]["actions"]
+normalizer = ActionNormalizer.fit(np.concatenate([e["actions"] for e in recorded.values()]), method="quantile")
+tokenizer = UniformActionTokenizer(256)
+roundtrip = normalizer.unnormalize(tokenizer.decode(torch.from_numpy(tokenizer.encode(normalizer.normalize(actions)))).numpy())
+fig, axes = plt.subplots(1, 2, figsize=(10, 3), sharex=True)
+for j in range(6):
+    axes[0].plot(actions[:, j], lw=1, label=f"joint {j + 1}")
+axes[1].plot(actions[:, 6:], lw=1)
+axes[0].set_title("arm joint velocities (rad/s)", fontsize=9); axes[1].set_title("finger velocities", fontsize=9)
+axes[0].legend(fontsize=6, ncol=3)
+for ax in axes:
+    ax.set_xlabel("control step")
+plt.show()
+error = np.abs(roundtrip - actions)[:, :6].max()
+print(f"largest tokenizer round-trip error on the arm joints: {error:.4f} rad/s")
+assert actions.shape[1] == 9 and error < 0.02
+
+# %% [markdown]
+# ## Step 5 · Training, on two CPU cores
+#
+# The recipe is `configs/dmc_policy.json`: the LIBERO-mini recipe's model and loss (2D masks, $\lambda = 0.5$,
+# layer-aligned Bridge Attention), with the suite's camera, proprioception and actions. Its header records how it
+# was trained.
+
+# %%
+policy, meta = TSMaskPolicy.load(SHIPPED)
+training = meta["training"]
+print(f"{training['steps']} steps of batch {training['config']['optim']['batch_size']} in "
+      f"{training['wall_s'] / 60:.0f} min on {training['torch_threads']} threads, {training['train_episodes']} episodes")
+print("cameras", policy.cameras, f"at {policy.image_size} px; chunk T x D = {policy.T} x {policy.normalizer.dim}")
+log = [json.loads(line) for line in (SHIPPED.parent / "train_log.jsonl").read_text().splitlines()]
+fig, ax = plt.subplots(figsize=(6, 2.8))
+ax.plot([r["step"] for r in log if "mask_loss" in r], [r["mask_loss"] for r in log if "mask_loss" in r], color=CYCLE[0])
+ax.set_xlabel("step"); ax.set_ylabel("masked-token loss")
+plt.show()
+assert policy.cameras == ("front",) and policy.normalizer.dim == 9
+
+# %% [markdown]
+# ## Step 6 · Success, with intervals and returns
+#
+# `python -m tsmask_lite.evaluate --checkpoint data/checkpoints/dmc/policy.safetensors` evaluates on held-out
+# layouts, 50 per task; its table is read here (the command in RESULTS.md). Beside it, the L1 regression head
+# trained on the same data and steps.
+
+# %%
+table = json.loads((RESULTS / "dmc_table.json").read_text())
+print("command:", table["command"])
+print(f"{'task':>16} {'success':>8} {'95% interval':>15} {'mean return':>12}")
+for name in TASKS:
+    lo, hi = table["intervals"][name]
+    print(f"{name:>16} {100 * table['tasks'][name]:7.1f}% {100 * lo:7.1f}-{100 * hi:5.1f}% {table['mean_return'][name]:12.1f}")
+print(f"{'average':>16} {100 * table['average_success']:7.1f}% over {table['episodes']} episodes")
+assert table["episodes_per_task"] >= 50 and set(table["tasks"]) == set(TASKS)
+
+# %% [markdown]
+# A few episodes here, on layouts of seed 123; one is kept for the next step.
+
+# %%
+here = run_episodes(policy, "dmc/reach_site", [123] if FAST else [123, 124, 125, 126], record=True,
+                    generator=torch.Generator().manual_seed(0))
+for result in here:
+    print(f"layout {result['seed']}: success {result['success']}, {result['steps']} steps, "
+          f"return {result['episode_return']:.1f}")
+rollout_file = save_rollout(CACHE / "reach_site_rollout.npz", here[0])
+assert all(0 < r["steps"] <= 250 for r in here)
+
+# %% [markdown]
+# ## Step 7 · A rollout, as a video and in 3D
+#
+# The recorded front camera, then the same episode replayed in 3D from its stored physics states (nothing is
+# re-simulated; the target's position comes from the layout seed). The live viewer works as in notebook 07:
+#
+# ```python
+# from tsmask_lite.pipeline.viewer import RolloutViewer
+# viewer = RolloutViewer.from_policy("data/checkpoints/dmc/policy.safetensors", "dmc/lift_brick",
+#                                    seeds=[1, 2], out="data/cache/live_dmc")
+# print(viewer.url)      # http://127.0.0.1:8080 ; viewer.stop() when done
+# ```
+
+# %%
+frames = here[0]["front"]
+fig, ax = plt.subplots(figsize=(3, 3))
+image = ax.imshow(frames[0])
+ax.set_axis_off()
+movie = animation.FuncAnimation(fig, lambda i: image.set_data(frames[i]) or [image], frames=range(len(frames)),
+                                interval=80)
+display(HTML(movie.to_jshtml()))
+plt.close(fig)
+page = export_html(rollout_file, CACHE / "reach_site_rollout.html", stride=2)
+display(HTML(f'<iframe srcdoc="{html.escape(page.read_text())}" width="100%" height="420"></iframe>'))
+assert page.stat().st_size > 10_000
+
+# %% [markdown]
+# ## Exercise · Success from a reward
+#
+# Write `first_success(rewards)`: given one episode's rewards in order (the first may be `None`, as dm_env gives
+# on reset), return the step, counted from 1, that completes the first run of 10 consecutive rewards of at
+# least 0.9; `None` if there is none. A step below 0.9 starts the count again. The checker compares with
+# `envs.dmc.SuccessTracker` on seven reward sequences.
+
+# %%
+# EXERCISE: first_success
+def first_success(rewards):
+    # YOUR CODE HERE: the step (from 1) completing 10 consecutive rewards >= 0.9, or None
+    raise NotImplementedError
+
+
+# %%
+result = check_first_success(first_success)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
+
+# %% [markdown]
+# ## Summary
+#
+# - The same collect, train, evaluate and viewer commands run on dm_control's own Jaco-arm tasks; what differs
+#   (cameras, action size, image size) is a property of the task suite, `envs.interface`.
+# - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
+#   return is reported beside it.
+# - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; its
+#   demonstrations train the policy, whose success per task is in Step 6, with intervals.
+#
+# **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
+# decisions.
