@@ -241,7 +241,8 @@ def check_runs(where, arguments, rows):
 
 
 def check_suites(where, arguments, rows):
-    """Rows are the suites, tasks or ``average`` of one ``evaluate`` JSON (the marker's FILE)."""
+    """Rows are the suites, tasks or ``average`` of one ``evaluate`` JSON (the marker's FILE); a task's
+    ``mean return`` is its mean episode return."""
     path = resolve(arguments[0])[0]
     run = load(path)
     for row in rows:
@@ -260,6 +261,8 @@ def check_suites(where, arguments, rows):
                 check_numbers(label, cell, [percent(x) for x in run["intervals"][key]])
             elif name == "successes":
                 check_numbers(label, cell, [round(rate * episodes), episodes])
+            elif name == "mean return":
+                check_numbers(label, cell, [run["mean_return"][key]])
     return [path]
 
 

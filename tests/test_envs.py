@@ -223,3 +223,22 @@ def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
         np.testing.assert_allclose(scene.data.site_xpos, env.physics.data.site_xpos, atol=1e-9)
     finally:
         server.stop()
+
+
+def test_dmc_environment_ends_at_success_sums_the_return_and_refuses_bad_actions():
+    from tsmask_lite.envs import succeeded
+    from tsmask_lite.envs.dmc import SUCCESS_STEPS, DmcExpert, make_dmc
+
+    env = make_dmc("dmc/reach_site", seed=0, render=False)
+    env.random_state.seed(2)
+    timestep, expert, rewards = env.reset(), DmcExpert(env), []
+    while not timestep.last():
+        timestep = env.step(expert.act(env.physics))
+        rewards.append(timestep.reward)
+    assert succeeded(env) and len(rewards) < 250, "the episode ends at success, not at the time limit"
+    assert all(r >= 0.9 for r in rewards[-SUCCESS_STEPS:]) and env.episode_return == pytest.approx(sum(rewards))
+    assert env.step(np.zeros(9)).first() and env.episode_return == 0 and not succeeded(env)   # the next step resets
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(9, np.nan))
+    with pytest.raises(ValueError, match=r"shape \(9,\)"):
+        env.step(np.zeros(4))

@@ -151,8 +151,8 @@ assert abs(table1["average_success"] - np.mean(list(table1["tasks"].values()))) 
 #   succeeds in no episode: it learns the mean of "release now" and "release in a few steps", so its suction
 #   output stays on while it hovers over the goal. Greedy TS-Mask fails the same way, each token's arg-max taken
 #   on its own. Sampling a coherent chunk (TS-Mask) or conditioning on the tokens before (autoregressive) releases.
-# - *Speed.* ReMask makes 7 passes over 32 tokens, autoregressive decoding 32 passes over one: ReMask is faster
-#   here, but far from 32/7, because on a CPU at batch 1 a pass costs mostly fixed per-operation overhead.
+# - *Speed.* ReMask makes 7 passes over 32 tokens, autoregressive decoding 32 over one: ReMask is faster, but
+#   far from 32/7: on a CPU at batch 1 a pass is mostly fixed per-operation overhead.
 
 # %%
 bench_runs = [json.loads(path.read_text()) for path in sorted((RESULTS / "bench").glob("shipped_policy_run_*.json"))]
@@ -200,17 +200,14 @@ assert offline_mae["regression (L1)"] < offline_mae["TS-Mask"] and heads["regres
 # ## Step 4 · The ablations as paired differences
 #
 # Each variant is trained at a reduced budget for 3 seeds and scored by the action error on held-out
-# demonstrations (RESULTS.md, "Ablations"). After Step 3, read these as "which variant predicts the expert
-# better", not "which succeeds more".
-#
-# The spread over seeds is larger than most differences between variants, so bars from zero would hide them.
-# The chart plots each variant's error minus the reference's, seed by seed (one seed's runs share data order,
-# initial weights and held-out windows), with a 95% t-interval; one that excludes 0 is a resolved difference.
+# demonstrations (RESULTS.md, "Ablations"): after Step 3, read these as "which variant predicts the expert
+# better", not "which succeeds more". The seed-to-seed spread is larger than most differences, so the chart
+# plots each variant's error minus the reference's, seed by seed, with a 95% t-interval; one that excludes 0 is
+# a resolved difference.
 #
 # **What it shows.** 1D masks are worse than 2D for every seed, not resolved; 1D at a matched masked fraction
-# nearly closes the gap: at this scale much of what 2D masks buy is masking more tokens per step. The step unroll ($\lambda$ = 0.5 or 1) is resolved better than none, as in the paper, while 0.5 and 1 are
-# not told apart. Last-layer-only conditioning is resolved worse, by very little; the paper's one-hot targets
-# are worse than neighbour-bin targets for every seed, not resolved.
+# nearly closes the gap. The step unroll ($\lambda$ = 0.5 or 1) is resolved better than none, as in the paper;
+# 0.5 and 1 are not told apart. Last-layer-only conditioning is resolved worse, by very little.
 
 # %%
 ablations = {name: json.loads((RESULTS / f"ablation_{name}.json").read_text())
@@ -237,6 +234,22 @@ plt.show()
 for table in ablations.values():
     assert len(table["seeds"]) >= 3 and all(len(rows) == len(table["seeds"]) for rows in table["runs"].values())
     assert set(table["paired"]) == set(table["variants"]) - {next(iter(table["variants"]))}
+
+# %% [markdown]
+# **In the paper's metric.** Table III by closed-loop success (one training budget; 50 layouts per long task, 20
+# per other task). The `seeds` column says how many training seeds are in so far: a first look. With one seed, 1D at the same r loses 15 points on long, 1D at the matched masked
+# fraction none: here the number of masked tokens, not their pattern, carries the gain.
+
+# %%
+closed = json.loads((RESULTS / "ablations_closed_loop.json").read_text())
+PAPER_TABLE_III = {"2d": (95.7, 91.6), "1d": (93.3, 85.0)}       # average and long, LIBERO
+print(f"{closed['command']}\nbudget: {closed['budget']['steps']} steps of batch {closed['budget']['batch_size']}")
+print(f"{'variant':>11} {'seeds':>6} {'average':>8} {'long':>6} {'paper average, long':>21}")
+for variant, v in closed["variants"].items():
+    paper = "{:.1f}, {:.1f}".format(*PAPER_TABLE_III[variant]) if variant in PAPER_TABLE_III else "-"
+    print(f"{variant:>11} {len(v['seeds']):6d} {100 * np.mean(v['average_success']):7.1f}% "
+          f"{100 * np.mean(v['long_success']):5.1f}% {paper:>21}")
+assert all(len(v["average_success"]) == len(v["seeds"]) >= 1 for v in closed["variants"].values())
 
 # %% [markdown]
 # ## Step 5 · A rollout, and its predicted chunks in 3D
@@ -335,10 +348,9 @@ assert "__VISER_EMBED_DATA__" in page
 # ## Step 7 · Failure cases
 #
 # `evaluate` diagnoses every failed episode from the physics state at its end: per stage, whether it was done,
-# whether its cube was ever lifted and how far from its goal it ended, and whether a cube the instruction did not
-# name was moved. Below they are tallied by the first stage not done, and a few are run again and shown.
-# Most lift the right cube and leave it off its goal, or put the second stage's cube where the first stage's
-# went: a single-frame policy must read from the scene which stage it is in.
+# whether its cube was ever lifted and where it ended, and whether another cube was moved. Below they are
+# tallied by the first stage not done, and a few are run again. Most leave the right cube off its goal, or put
+# the second stage's cube where the first's went: a single-frame policy must read its stage from the scene.
 
 # %%
 kinds = {}
@@ -426,8 +438,8 @@ assert result.status in ("correct", "not attempted yet"), result.message
 #   smaller; its failures are mostly stacking, and in the two-stage tasks, doing the second stage in the wrong place.
 # - Behind one VLM, on the same data: TS-Mask beats the autoregressive and regression heads, and the regression
 #   head, best offline, never succeeds. Judge a policy in closed loop.
-# - Offline, the ablations go the paper's way in direction: the step unroll is resolved better than none; 2D
-#   against 1D masks is not resolved at this budget.
+# - Offline, the step unroll is resolved better than none. In closed loop (one seed so far), 1D masks lose on
+#   long unless they mask as many tokens as 2D.
 #
 # **Next:** every result and its command is in RESULTS.md, every deviation from the paper in `docs/design.md`.
 # To go further, retrain with another seed (notebook 06) and compare it with the shipped policy using your `mcnemar`.
