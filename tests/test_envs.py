@@ -203,7 +203,7 @@ def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
     assert summary["mean_return"]["dmc/reach_site"] >= 0
     rollout = np.load(next((tmp_path / "roll").glob("*.npz")))
     assert rollout["front"].shape[1:] == (32, 32, 3) and rollout["actions"].shape[1] == 9
-    assert "predicted_path" not in rollout.files                # joint velocities: no Cartesian path to draw
+    assert rollout["predicted_path"].shape == (len(rollout["actions"]), 5, 3)       # T = 4: the pinch site's path
     with pytest.raises(ValueError, match="trained on another suite"):
         evaluate(checkpoint, ["object/red_cube_in_bin"], 1, progress=False)
     loaded, _ = TSMaskPolicy.load(checkpoint)
@@ -223,6 +223,21 @@ def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
         np.testing.assert_allclose(scene.data.site_xpos, env.physics.data.site_xpos, atol=1e-9)
     finally:
         server.stop()
+
+
+def test_pinch_path_follows_the_arm_when_it_moves_at_the_commanded_velocities():
+    from tsmask_lite.envs.dmc import make_dmc, pinch_path
+
+    env = make_dmc("dmc/reach_site", seed=0, render=False)
+    env.reset()
+    chunk = np.tile(np.r_[0.3, -0.2, 0.2, 0.0, 0.0, 0.0, np.zeros(3)], (4, 1))
+    path = pinch_path(env, chunk)
+    site = env.physics.bind(env.task.hand.tool_center_point)
+    np.testing.assert_allclose(path[0], site.xpos)
+    for action in chunk:                       # the real arm, moving freely in the air, ends near the prediction
+        env.step(action)
+    assert path.shape == (5, 3) and np.linalg.norm(path[-1] - path[0]) > 0.01
+    assert np.linalg.norm(site.xpos - path[-1]) < 0.5 * np.linalg.norm(path[-1] - path[0])
 
 
 def test_dmc_environment_ends_at_success_sums_the_return_and_refuses_bad_actions():

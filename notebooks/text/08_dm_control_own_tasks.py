@@ -233,7 +233,9 @@ assert all(0 < r["steps"] <= 250 for r in here)
 # ## Step 7 · A rollout, as a video and in 3D
 #
 # The recorded front camera, then the same episode replayed in 3D from its stored physics states (nothing is
-# re-simulated; the target's position comes from the layout seed). The live viewer works as in notebook 07:
+# re-simulated; the target's position comes from the layout seed), with the first chunk's predicted path of the
+# pinch site: the joint velocities integrated for $T$ steps, then forward kinematics. The live viewer draws
+# such a path at every step, as in notebook 07:
 #
 # ```python
 # from tsmask_lite.pipeline.viewer import RolloutViewer
@@ -251,7 +253,7 @@ movie = animation.FuncAnimation(fig, lambda i: image.set_data(frames[i]) or [ima
                                 interval=80)
 display(HTML(movie.to_jshtml()))
 plt.close(fig)
-page = export_html(rollout_file, CACHE / "reach_site_rollout.html", stride=2)
+page = export_html(rollout_file, CACHE / "reach_site_rollout.html", stride=2, paths=[here[0]["predicted_path"][0]])
 display(HTML(f'<iframe srcdoc="{html.escape(page.read_text())}" width="100%" height="420"></iframe>'))
 assert page.stat().st_size > 10_000
 

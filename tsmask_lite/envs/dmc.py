@@ -280,6 +280,22 @@ class DmcExpert:
         return np.concatenate([self._arm(physics, goal, self.quat, max_step), np.full(3, fingers)])
 
 
+def pinch_path(env: DmcEnvironment, chunk: np.ndarray) -> np.ndarray:
+    """The pinch site's positions (T + 1, 3) that a chunk of actions (T, 9) would visit from the state
+    now, if the arm joints followed the commanded velocities exactly for one control step each
+    (forward kinematics on a copy of the state; the fingers and contacts are ignored)."""
+    physics, dt = env.physics, env.control_timestep()
+    probe = physics.copy(share_model=True)
+    joints = probe.bind(env.task.arm.joints)
+    site = probe.bind(env.task.hand.tool_center_point)
+    path = [site.xpos.copy()]
+    for action in np.asarray(chunk, dtype=np.float64):
+        joints.qpos = joints.qpos + dt * action[:len(env.task.arm.joints)]
+        mujoco.mj_kinematics(probe.model.ptr, probe.data.ptr)
+        path.append(site.xpos.copy())
+    return np.stack(path)
+
+
 def run_dmc_expert(env: DmcEnvironment, seed: int) -> tuple[bool, int, float]:
     """One expert episode at layout seed ``seed``: (success, steps, episode return). The episode
     ends at success, as evaluation's do, or at the time limit."""

@@ -23,7 +23,7 @@ import torch
 from tqdm.auto import tqdm
 
 from tsmask_lite.envs import DMC_SUITE, SUITES, interface, list_tasks, make, succeeded
-from tsmask_lite.envs.dmc import SUCCESS_REWARD, SUCCESS_STEPS
+from tsmask_lite.envs.dmc import SUCCESS_REWARD, SUCCESS_STEPS, pinch_path
 from tsmask_lite.envs.tasks import MAX_STEP
 from tsmask_lite.pipeline.collect import episode_seed
 from tsmask_lite.pipeline.policy import ChunkController, TSMaskPolicy
@@ -63,14 +63,14 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
     Each result: ``success``, ``steps``, ``seed``, ``episode_return`` (the sum of the task's rewards),
     ``diagnosis`` (``StageTracker.report``, or ``RewardTracker.report`` on a ``dmc`` task, at the end)
     and, with ``record``, the episode arrays in the format of ``tsmask_lite.pipeline.data`` (images,
-    proprio, actions, qpos, ...) plus, on LIBERO-mini, ``predicted_path`` (n, T + 1, 3), the
-    end-effector path of the chunk in force at each step.
+    proprio, actions, qpos, ...) plus ``predicted_path`` (n, T + 1, 3), the end-effector path of the
+    chunk in force at each step (``chunk_path``; on a ``dmc`` task ``envs.dmc.pinch_path``).
     """
     cameras = interface(task).cameras
     if set(cameras) != set(policy.cameras):
         raise ValueError(f"the policy reads cameras {policy.cameras}, task {task} gives {cameras}: "
                          "it was trained on another suite")
-    cartesian = task not in list_tasks(DMC_SUITE)      # LIBERO-mini's actions are end-effector deltas
+    cartesian = task not in list_tasks(DMC_SUITE)      # LIBERO-mini's actions are end-effector deltas, dmc's joint velocities
     envs = [make(task, seed=int(s), image_size=policy.image_size) for s in seeds[:max(1, min(parallel, len(seeds)))]]
     results = []
     for start in range(0, len(seeds), len(envs)):
@@ -81,7 +81,7 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
             env.random_state.seed(int(seed))
             timesteps.append(env.reset())
             trackers.append(StageTracker(env) if cartesian else RewardTracker(env))
-            logs.append({k: [] for k in (*cameras, "proprio", "actions", "qpos", *(("predicted_path",) * cartesian))})
+            logs.append({k: [] for k in (*cameras, "proprio", "actions", "qpos", "predicted_path")})
         controller = ChunkController(policy, len(wave), generator)
         instructions = [env.task.instruction for env in envs[:len(wave)]]
         done, steps, returns = [False] * len(wave), [0] * len(wave), [0.0] * len(wave)
@@ -97,8 +97,8 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
                         log[key].append(np.asarray(observations[i][key]).copy())
                     log["actions"].append(actions[i])
                     log["qpos"].append(env.physics.data.qpos.copy())
-                    if cartesian:
-                        log["predicted_path"].append(chunk_path(observations[i]["proprio"][:3], controller.chunks[i]))
+                    log["predicted_path"].append(chunk_path(observations[i]["proprio"][:3], controller.chunks[i])
+                                                 if cartesian else pinch_path(env, controller.chunks[i]))
                 timesteps[i] = env.step(actions[i])
                 trackers[i].update()
                 steps[i] += 1
