@@ -8,7 +8,7 @@ import torch
 from helpers import tiny_batch, tiny_model
 from test_policy_and_train import tiny_config
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
-from tsmask_lite.experiments.bench import CONTROL_TIMESTEP, main
+from tsmask_lite.experiments.bench import main
 from tsmask_lite.pipeline.train import train
 
 
@@ -73,7 +73,8 @@ def test_bench_command_writes_the_headline_keys(tmp_path):
     for key in ("remask_ms", "naive_remask_ms", "ar_ms", "regression_ms", "realtime_factor", "host_reference_ms"):
         assert result[key] > 0, key
     assert result["host_reference_ms"] == result["1_thread"]["host_reference_ms"]      # timed in the same rounds
-    assert result["realtime_factor"] == result["remask_ms"] / 1000 / (result["execute"] * CONTROL_TIMESTEP)
+    assert result["control_timestep_s"] == 0.05                                   # LIBERO-mini's 20 Hz
+    assert result["realtime_factor"] == result["remask_ms"] / 1000 / (result["execute"] * 0.05)
     assert set(result["remask_ms_by_iters"]) == {"1", "2", "4", "8", "16"}
     assert result["checkpoint_sha256"] == hashlib.sha256((out / "policy.safetensors").read_bytes()).hexdigest()
 
@@ -85,6 +86,7 @@ def test_bench_default_checkpoint_is_the_shipped_policy():
 
 
 def test_bench_control_rate_is_the_environments():
-    from tsmask_lite.envs.tasks import CONTROL_TIMESTEP as ENV_CONTROL_TIMESTEP
+    from tsmask_lite.envs import DMC, LIBERO_MINI, make
 
-    assert CONTROL_TIMESTEP == ENV_CONTROL_TIMESTEP
+    assert make("object/red_cube_in_bin").control_timestep() == LIBERO_MINI.control_timestep
+    assert make("dmc/reach_site").control_timestep() == DMC.control_timestep

@@ -177,8 +177,11 @@ def test_dmc_experts_solve_their_tasks(name, seeds):
 
 def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
     """One camera, 9-D joint-velocity actions, 32-pixel images: properties of the suite, not constants."""
+    import json
+
     from tests.test_policy_and_train import tiny_config
     from tsmask_lite.envs import DMC, interface
+    from tsmask_lite.experiments.bench import main as bench_main
     from tsmask_lite.pipeline.collect import collect
     from tsmask_lite.pipeline.data import DemonstrationDataset
     from tsmask_lite.pipeline.evaluate import evaluate, trained_tasks
@@ -204,6 +207,9 @@ def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
     rollout = np.load(next((tmp_path / "roll").glob("*.npz")))
     assert rollout["front"].shape[1:] == (32, 32, 3) and rollout["actions"].shape[1] == 9
     assert rollout["predicted_path"].shape == (len(rollout["actions"]), 5, 3)       # T = 4: the pinch site's path
+    bench_main(["--checkpoint", str(checkpoint), "--repeats", "1", "--json", str(tmp_path / "bench.json")])
+    bench = json.loads((tmp_path / "bench.json").read_text())
+    assert bench["D"] == 9 and bench["control_timestep_s"] == 0.04 and bench["remask_ms"] > 0   # dm_control's 25 Hz
     with pytest.raises(ValueError, match="trained on another suite"):
         evaluate(checkpoint, ["object/red_cube_in_bin"], 1, progress=False)
     loaded, _ = TSMaskPolicy.load(checkpoint)

@@ -13,9 +13,10 @@ import numbers
 from dataclasses import dataclass
 
 from dm_control import composer
+from dm_control.manipulation.shared.constants import CONTROL_TIMESTEP as DMC_CONTROL_TIMESTEP
 
 from tsmask_lite.envs.dmc import DMC_TASKS, DmcEnvironment, make_dmc
-from tsmask_lite.envs.tasks import ACTION_DIM, TASKS, PickPlaceTask
+from tsmask_lite.envs.tasks import ACTION_DIM, CONTROL_TIMESTEP, TASKS, PickPlaceTask
 
 SUITES = ("spatial", "object", "goal", "long")          # LIBERO-mini
 DMC_SUITE = "dmc"
@@ -23,16 +24,19 @@ DMC_SUITE = "dmc"
 
 @dataclass(frozen=True)
 class SuiteInterface:
-    """What a task suite gives a policy: the camera observations, the action's size and the
-    default (square) image size."""
+    """What a task suite gives a policy: the camera observations, the action's size, the default
+    (square) image size and the seconds between two actions."""
 
     cameras: tuple[str, ...]
     action_dim: int
     image_size: int
+    control_timestep: float
 
 
-LIBERO_MINI = SuiteInterface(cameras=("front", "wrist"), action_dim=ACTION_DIM, image_size=64)
-DMC = SuiteInterface(cameras=("front",), action_dim=DmcEnvironment.ACTION_DIM, image_size=84)
+LIBERO_MINI = SuiteInterface(cameras=("front", "wrist"), action_dim=ACTION_DIM, image_size=64,
+                             control_timestep=CONTROL_TIMESTEP)
+DMC = SuiteInterface(cameras=("front",), action_dim=DmcEnvironment.ACTION_DIM, image_size=84,
+                     control_timestep=DMC_CONTROL_TIMESTEP)
 
 
 def interface(name: str) -> SuiteInterface:

@@ -1,6 +1,6 @@
 """``python -m tsmask_lite.bench --json PATH``: how fast a chunk is produced, four ways.
 
-For one observation of the LIBERO-mini interface, the latency of producing one T x D action chunk:
+For one observation of the checkpoint's interface (its cameras, image size and action size), the latency of producing one T x D action chunk:
 ``remask_ms`` (ReMask, VLM run once, its per-layer task/AQ keys and values cached across the I
 iterations), ``naive_remask_ms`` (the same, recomputing VLM and keys every iteration), ``ar_ms``
 (the same T x D tokens one at a time with a key-value cache: T * D passes) and ``regression_ms``
@@ -8,7 +8,8 @@ iterations), ``naive_remask_ms`` (the same, recomputing VLM and keys every itera
 times the four in turn, so load changes on a shared machine hit all four alike), on one thread
 and on all threads; also ReMask time against I, training steps per second of the TS-Mask loss,
 the process's peak memory, and ``realtime_factor``: compute time per second of robot time when
-``execute`` of the T actions run per chunk at the environment's control rate (rendering not counted).
+``execute`` of the T actions run per chunk at the control rate of the suite the checkpoint was
+trained on (``envs.interface``: 20 Hz on LIBERO-mini, 25 Hz on the ``dmc`` tasks; rendering not counted).
 ``host_reference_ms`` times a fixed workload that does not depend on this code
 (``timing.host_reference_work``) in the same rounds: machine speed varies, so two runs compare only
 where it is about the same; within one run, compare the ratios.
@@ -33,11 +34,12 @@ from pathlib import Path
 import torch
 
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
+from tsmask_lite.envs import LIBERO_MINI, interface
 from tsmask_lite.experiments.timing import host_reference_work, interleaved_median_ms, median_ms
+from tsmask_lite.pipeline.evaluate import trained_tasks
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 
-CONTROL_TIMESTEP = 0.05          # seconds per action (tsmask_lite.envs.tasks.CONTROL_TIMESTEP)
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
 
 
@@ -54,8 +56,8 @@ def observation(policy: TSMaskPolicy, batch: int = 1, seed: int = 0) -> dict[str
 
 
 def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = (1, 2, 4, 8, 16),
-              train_batch: int = 32) -> dict:
-    """All measurements as a dict (see the module docstring)."""
+              train_batch: int = 32, control_timestep: float = LIBERO_MINI.control_timestep) -> dict:
+    """All measurements as a dict (see the module docstring); ``control_timestep``: seconds per action."""
     model = policy.model.eval()
     cfg = model.expert.config
     torch.manual_seed(0)
@@ -91,7 +93,7 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     result.update(one)                       # the headline keys: one thread, default I
     result["remask_vs_ar_speedup"] = one["ar_ms"] / one["remask_ms"]
     result["cached_vs_naive_speedup"] = one["naive_remask_ms"] / one["remask_ms"]
-    robot_seconds = policy.execute * CONTROL_TIMESTEP
+    robot_seconds = policy.execute * control_timestep
     result["realtime_factor"] = one["remask_ms"] / 1000 / robot_seconds
     by_iters = interleaved_median_ms({str(i): lambda i=i: remask(num_iters=i) for i in iters}, max(10, repeats // 5), 2, 1)
     result["remask_ms_by_iters"] = {i: stats["median"] for i, stats in by_iters.items()}
@@ -127,7 +129,9 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--repeats must be positive")
     require_writable(parser, [args.json])
     policy, _ = TSMaskPolicy.load(args.checkpoint)
-    result = run_bench(policy, args.repeats)
+    control_timestep = interface(trained_tasks(args.checkpoint)[0]).control_timestep
+    result = run_bench(policy, args.repeats, control_timestep=control_timestep)
+    result["control_timestep_s"] = control_timestep
     result["checkpoint"] = os.path.relpath(args.checkpoint)        # no machine-specific prefix in the JSON
     result["checkpoint_sha256"] = hashlib.sha256(args.checkpoint.read_bytes()).hexdigest()
     result["command"] = "python -m tsmask_lite.bench " + " ".join(sys.argv[1:] if argv is None else argv)
