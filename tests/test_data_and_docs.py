@@ -261,8 +261,8 @@ def check_suites(where, arguments, rows):
                 check_numbers(label, cell, [percent(x) for x in run["intervals"][key]])
             elif name == "successes":
                 check_numbers(label, cell, [round(rate * episodes), episodes])
-            elif name == "mean return":
-                check_numbers(label, cell, [run["mean_return"][key]])
+            elif name == "mean return":          # a task's own; a suite or the average has none
+                check_numbers(label, cell, [run["mean_return"][key]] if key in run["tasks"] else [])
     return [path]
 
 

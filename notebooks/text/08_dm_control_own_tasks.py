@@ -158,13 +158,14 @@ assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in c
 #
 # ## Step 4 · What the actions look like now
 #
-# The same tokenizer quantises each normalised dimension into 256 bins. The lift demonstration's nine dimensions
-# over time: the arm joints move together and smoothly, the fingers switch between open and closed, a binary
-# dimension as LIBERO-mini's suction was.
+# The same tokenizer quantises each normalised dimension into 256 bins, so a joint velocity comes back within
+# half a bin of itself (notebook 01's bound). The lift demonstration's nine dimensions over time: the arm joints
+# move together and smoothly, the fingers switch between open and closed, a binary dimension as LIBERO-mini's
+# suction was.
 
 # %%
 actions = recorded["dmc/lift_brick"]["actions"]
-normalizer = ActionNormalizer.fit(np.concatenate([e["actions"] for e in recorded.values()]), method="quantile")
+normalizer = ActionNormalizer.fit(actions, method="minmax")       # every action inside the range: no clipping
 tokenizer = UniformActionTokenizer(256)
 roundtrip = normalizer.unnormalize(tokenizer.decode(torch.from_numpy(tokenizer.encode(normalizer.normalize(actions)))).numpy())
 fig, axes = plt.subplots(1, 2, figsize=(10, 3), sharex=True)
@@ -176,9 +177,10 @@ axes[0].legend(fontsize=6, ncol=3)
 for ax in axes:
     ax.set_xlabel("control step")
 plt.show()
-error = np.abs(roundtrip - actions)[:, :6].max()
-print(f"largest tokenizer round-trip error on the arm joints: {error:.4f} rad/s")
-assert actions.shape[1] == 9 and error < 0.02
+error = np.abs(roundtrip - actions).max(0)
+bound = (normalizer.high - normalizer.low) / 512               # half a bin: (high - low) / 256 / 2
+print("largest round-trip error per arm joint (rad/s):", error[:6].round(4), "\nhalf a bin:", bound[:6].round(4))
+assert actions.shape[1] == 9 and (error <= bound + 1e-6).all()
 
 # %% [markdown]
 # ## Step 5 · Training, on two CPU cores
@@ -204,8 +206,13 @@ assert policy.cameras == ("front",) and policy.normalizer.dim == 9
 # ## Step 6 · Success, with intervals and returns
 #
 # `python -m tsmask_lite.evaluate --checkpoint data/checkpoints/dmc/policy.safetensors` evaluates on held-out
-# layouts, 50 per task; its table is read here (the command in RESULTS.md). Beside it, the L1 regression head
-# trained on the same data and steps.
+# layouts, 50 per task; its table is read here (the command is in RESULTS.md).
+#
+# **What it shows.** The policy does not solve these tasks: it is far below its expert (Step 3) on all three.
+# The pipeline carried over; the recipe did not. A reach demonstration is only about 26 steps long, so 100 of
+# them are few frames, and the policy often nears the target and drifts away; on lift it never raises the
+# brick. More demonstrations, a longer run and decoding chosen on validation layouts are the next things to
+# try. Say so when a method does not transfer: that is a result too.
 
 # %%
 table = json.loads((RESULTS / "dmc_table.json").read_text())
@@ -285,7 +292,7 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
 #   return is reported beside it.
 # - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; its
-#   demonstrations train the policy, whose success per task is in Step 6, with intervals.
+#   demonstrations train the policy, which at this data and budget solves few episodes (Step 6).
 #
 # **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
 # decisions.
