@@ -88,10 +88,12 @@ class DmcEnvironment(composer.Environment):
         return self._tracker.succeeded
 
     def reset(self) -> dm_env.TimeStep:
+        """Start an episode: the success count and the return start from zero."""
         self._tracker, self.episode_return = SuccessTracker(), 0.0
         return super().reset()
 
     def step(self, action) -> dm_env.TimeStep:
+        """dm_control's step with a checked 9-D action; the last step once the success test is met."""
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (self.ACTION_DIM,):
             raise ValueError(f"action must have shape ({self.ACTION_DIM},), got {action.shape}")
