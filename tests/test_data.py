@@ -72,6 +72,12 @@ def test_a_rerun_with_other_settings_is_refused_and_other_tasks_stay_listed(tmp_
     (fresh / "manifest.json").unlink()
     with pytest.raises(ValueError, match="seed 0"):
         collect(fresh, [TASK], episodes=1, seed=4, noise=0.3)
+    # a folder written before cameras were recorded holds LIBERO-mini's: dm_control's tasks may not join it
+    settings = json.loads((fresh / "collect_settings.json").read_text())
+    (fresh / "collect_settings.json").write_text(json.dumps({k: settings[k] for k in settings
+                                                             if k not in ("cameras", "action_dim")}))
+    with pytest.raises(ValueError, match=r"cameras \['front', 'wrist'\] \(this run: \['front'\]\)"):
+        collect(fresh, ["dmc/reach_site"], episodes=1, seed=0, noise=0.3, image_size=64)
 
 
 def test_a_manifest_without_its_normaliser_names_the_fix(dataset_dir, tmp_path):

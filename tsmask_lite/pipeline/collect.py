@@ -23,12 +23,16 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tqdm.auto import tqdm
 
 from tsmask_lite.utils.atomic import require_writable, save_npz_atomic, write_json_atomic
 from tsmask_lite.utils.recipe import parse_with_recipe
 from tsmask_lite.utils.runtime import configure_rendering
+
+if TYPE_CHECKING:                                   # dm_control loads only when a command needs it
+    from tsmask_lite.envs import SuiteInterface
 
 
 def expert_check(tasks: list[str], episodes: int, seed: int) -> dict:
@@ -124,6 +128,7 @@ def _collect_job(job: tuple) -> str:
 
 
 SETTINGS_FILE = "collect_settings.json"
+LIBERO_MINI_SETTINGS = {"cameras": ["front", "wrist"], "action_dim": 4}
 
 
 def _refuse_other_settings(out: Path, settings: dict) -> dict | None:
@@ -133,7 +138,8 @@ def _refuse_other_settings(out: Path, settings: dict) -> dict | None:
     manifest_path, settings_path = out / "manifest.json", out / SETTINGS_FILE
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else None
     before = json.loads(settings_path.read_text()) if settings_path.exists() else manifest
-    if before is not None:              # a setting an old manifest did not record is not compared
+    if before is not None:              # a setting an old manifest did not record is not compared...
+        before = {**LIBERO_MINI_SETTINGS, **before}     # ...but one written before cameras were recorded is LIBERO-mini's
         differ = [k for k, v in settings.items() if k in before and before[k] != v]
         if differ:
             named = ", ".join(f"{k} {before[k]} (this run: {settings[k]})" for k in differ)
@@ -143,7 +149,7 @@ def _refuse_other_settings(out: Path, settings: dict) -> dict | None:
     return manifest
 
 
-def suite_interface(tasks: list[str]):
+def suite_interface(tasks: list[str]) -> SuiteInterface:
     """The one ``envs.SuiteInterface`` all ``tasks`` share; tasks of suites with different cameras
     or action sizes cannot share a dataset, and are refused."""
     from tsmask_lite.envs import interface
