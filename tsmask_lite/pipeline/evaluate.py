@@ -70,7 +70,7 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
     if set(cameras) != set(policy.cameras):
         raise ValueError(f"the policy reads cameras {policy.cameras}, task {task} gives {cameras}: "
                          "it was trained on another suite")
-    cartesian = task not in list_tasks(DMC_SUITE)      # LIBERO-mini's actions are end-effector deltas, dmc's joint velocities
+    cartesian = task not in list_tasks(DMC_SUITE)      # end-effector deltas; the dmc tasks' are joint velocities
     envs = [make(task, seed=int(s), image_size=policy.image_size) for s in seeds[:max(1, min(parallel, len(seeds)))]]
     results = []
     for start in range(0, len(seeds), len(envs)):
@@ -118,7 +118,7 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
 def save_rollout(path: str | Path, result: dict) -> Path:
     """Write one recorded rollout as an episode file the viewer and ``load_episode`` read."""
     arrays = {k: result[k] for k in (*result["cameras"], "cameras", "proprio", "actions", "qpos", "instruction",
-                                     "task", "predicted_path") if k in result}
+                                     "task", "predicted_path")}
     arrays.update(success=result["success_flag"], seed=np.array(result["seed"]))
     return save_npz_atomic(path, arrays)
 
