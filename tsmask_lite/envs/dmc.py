@@ -12,8 +12,8 @@ velocities, 9-D, every 0.04 s; an episode lasts 10 s (250 steps).
 Observations: ``front`` is dm_control's ``front_close`` camera (84 x 84 by default); ``proprio``
 (24-D) holds the arm joints' sine and cosine (12), their velocities (6), the finger positions (3)
 and the pinch site's position (3). The arena's light casts no shadow, the floor reflects nothing
-and images are not multisampled: a 84 x 84 frame then renders about 6 times faster on a CPU, and
-nothing the reward reads changes.
+and images are not multisampled: frames render faster on a CPU (``envs.bench``), and nothing the
+reward reads changes.
 
 ``DmcExpert`` solves the tasks from privileged state: inverse kinematics for the pinch site
 (``dm_control.utils.inverse_kinematics``), joint-velocity tracking of the solution, then the
