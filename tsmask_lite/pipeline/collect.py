@@ -128,7 +128,6 @@ def _collect_job(job: tuple) -> str:
 
 
 SETTINGS_FILE = "collect_settings.json"
-LIBERO_MINI_SETTINGS = {"cameras": ["front", "wrist"], "action_dim": 4}
 
 
 def _refuse_other_settings(out: Path, settings: dict) -> dict | None:
@@ -138,8 +137,10 @@ def _refuse_other_settings(out: Path, settings: dict) -> dict | None:
     manifest_path, settings_path = out / "manifest.json", out / SETTINGS_FILE
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else None
     before = json.loads(settings_path.read_text()) if settings_path.exists() else manifest
-    if before is not None:              # a setting an old manifest did not record is not compared...
-        before = {**LIBERO_MINI_SETTINGS, **before}     # ...but one written before cameras were recorded is LIBERO-mini's
+    if before is not None:    # a setting an old manifest did not record is not compared, but one written
+        from tsmask_lite.envs import LIBERO_MINI  # before cameras were recorded is LIBERO-mini's
+
+        before = {"cameras": list(LIBERO_MINI.cameras), "action_dim": LIBERO_MINI.action_dim, **before}
         differ = [k for k, v in settings.items() if k in before and before[k] != v]
         if differ:
             named = ", ".join(f"{k} {before[k]} (this run: {settings[k]})" for k in differ)
