@@ -86,9 +86,13 @@ class _DecoderLayer(nn.Module):
 class AutoregressiveHead(nn.Module):
     """Causal token decoder over the T * D action tokens (time-major), conditioned on the VLM."""
 
-    def __init__(self, T: int, D: int, width: int, num_layers: int = 3, num_heads: int = 4, num_bins: int = 256) -> None:
+    def __init__(self, T: int, D: int, width: int, num_layers: int = 3, num_heads: int = 4, num_bins: int = 256,
+                 memory_width: int | None = None) -> None:
+        """``memory_width``: the VLM's width when it differs from the head's (the VLM's last layer is then
+        projected to ``width`` once per chunk)."""
         super().__init__()
         self.T, self.D, self.num_bins = T, D, num_bins
+        self.memory_proj = (nn.Linear(memory_width, width) if memory_width not in (None, width) else nn.Identity())
         self.bos_id = num_bins
         self.token_embedding = nn.Embedding(num_bins + 1, width)
         self.position_embedding = nn.Parameter(torch.randn(T * D, width) * 0.02)
@@ -101,7 +105,7 @@ class AutoregressiveHead(nn.Module):
         flat = tokens.reshape(b, self.T * self.D)
         inputs = torch.cat([torch.full((b, 1), self.bos_id, dtype=torch.long, device=tokens.device), flat[:, :-1]], 1)
         x = self.token_embedding(inputs) + self.position_embedding
-        memory = backbone.hidden_states[-1]
+        memory = self.memory_proj(backbone.hidden_states[-1])
         for layer in self.layers:
             x = layer(x, memory, backbone.padding)
         return self.head(x).view(b, self.T, self.D, self.num_bins)
@@ -110,7 +114,7 @@ class AutoregressiveHead(nn.Module):
     def decode(self, backbone: BackboneOutput, greedy: bool = True,
                generator: torch.Generator | None = None) -> torch.Tensor:
         """Token grids (B, T, D), one token per pass with a key-value cache (T * D passes)."""
-        memory = backbone.hidden_states[-1]
+        memory = self.memory_proj(backbone.hidden_states[-1])
         b = memory.shape[0]
         caches = [{} for _ in self.layers]
         token = torch.full((b, 1), self.bos_id, dtype=torch.long, device=memory.device)

@@ -6,7 +6,8 @@ twin image encoder are projected into the LM's embedding space and placed before
 token embeddings, then the proprioception token and the learnable Action Queries; the LM runs with
 ``output_hidden_states=True`` and every layer's states are returned (the embedding output dropped).
 The LM is causal, so the Action Queries, placed last, attend to everything before them, as in the
-paper. ``instruction_ids`` must then be the LM's own token ids (its tokenizer), padded on the right.
+paper. Only the LM's decoder stack runs: its vocabulary head is not needed. ``instruction_ids``
+must be the LM's own token ids (its tokenizer), padded on the right.
 
 Optional: needs ``pip install -e '.[hf]'`` (``transformers``). Nothing is downloaded unless you call
 ``from_pretrained``; the tests build a tiny randomly initialised Qwen2 config.
@@ -111,5 +112,8 @@ class HFCausalLMBackbone(nn.Module):
         parts.append(self.action_queries.expand(b, -1, -1).to(words.dtype))
         padding.append(torch.zeros(b, cfg.num_action_queries, dtype=torch.bool, device=ids.device))
         pad = torch.cat(padding, dim=1)
-        out = self.lm(inputs_embeds=torch.cat(parts, dim=1), attention_mask=(~pad).long(), output_hidden_states=True)
+        # the decoder stack only: the LM head's vocabulary logits are never used (151,936 of them per token
+        # for Qwen2.5, more arithmetic than a decoder layer)
+        out = self.lm.get_decoder()(inputs_embeds=torch.cat(parts, dim=1), attention_mask=(~pad).long(),
+                                    output_hidden_states=True)
         return BackboneOutput(list(out.hidden_states[1:]), self.task_index, self.aq_index, pad)

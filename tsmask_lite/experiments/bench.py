@@ -19,6 +19,11 @@ policy does (its header: sampled tokens for the shipped one); the autoregressive
 its better setting in the evaluation (and the cheaper one, so the speed-up is not flattered).
 The JSON's ``checkpoint`` is the path the weights were read from and ``checkpoint_sha256`` the file's
 digest, so a file later replaced at that path is not mistaken for what was timed.
+
+``--scales course qwen-6x256 qwen-12x512 qwen2.5-0.5b`` adds ``scales``: the same decoders at larger
+model sizes up to the paper's backbone, at each ``--scale-batches`` size on one thread and all threads,
+each point beside the cost model's prediction (``experiments/scales.py``, ``experiments/cost_model.py``),
+with ``hosts`` (the model's measured constants), ``gpu_specs`` and ``crossover``.
 """
 
 from __future__ import annotations
@@ -35,24 +40,13 @@ import torch
 
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.envs import LIBERO_MINI, interface
+from tsmask_lite.experiments.scales import SCALE_NAMES, random_observation, run_scales
 from tsmask_lite.experiments.timing import host_reference_work, interleaved_median_ms, median_ms
 from tsmask_lite.pipeline.evaluate import trained_tasks
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
-
-
-def observation(policy: TSMaskPolicy, batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
-    """A random observation batch of the policy's input shape."""
-    g = torch.Generator().manual_seed(seed)
-    cfg = policy.model.backbone.config
-    obs = {cam: torch.randint(0, 256, (batch, 3, cfg.image_size, cfg.image_size), generator=g, dtype=torch.uint8)
-           for cam in cfg.cameras}
-    obs["proprio"] = torch.rand(batch, cfg.proprio_dim, generator=g)
-    text = [" ".join(policy.words.vocabulary[2:2 + 6])] * batch
-    obs["instruction_ids"], obs["instruction_padding"] = policy.words.encode(text)
-    return obs
 
 
 def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = (1, 2, 4, 8, 16),
@@ -63,7 +57,7 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     torch.manual_seed(0)
     ar = AutoregressiveHead(cfg.T, cfg.D, cfg.width, cfg.num_layers, cfg.num_heads, cfg.num_bins).eval()
     regression = RegressionHead(cfg.T, cfg.D, model.backbone.width).eval()
-    obs = observation(policy)
+    obs = random_observation(model.backbone.config)
     I = policy.num_iters
 
     noise = torch.Generator().manual_seed(0)
@@ -98,7 +92,7 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     by_iters = interleaved_median_ms({str(i): lambda i=i: remask(num_iters=i) for i in iters}, max(10, repeats // 5), 2, 1)
     result["remask_ms_by_iters"] = {i: stats["median"] for i, stats in by_iters.items()}
     g = torch.Generator().manual_seed(0)
-    batch = observation(policy, train_batch)
+    batch = random_observation(model.backbone.config, train_batch)
     targets = torch.randint(0, cfg.num_bins, (train_batch, cfg.T, cfg.D), generator=g)
     actions = policy.tokenizer.decode(targets)            # the normalised chunk, for the auxiliary loss
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
@@ -124,14 +118,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED)
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--scales", nargs="+", choices=SCALE_NAMES, default=[],
+                        help="also time ReMask, autoregressive and regression decoding at these model sizes "
+                             "(experiments/scales.py) and fit the cost model (experiments/cost_model.py)")
+    parser.add_argument("--scale-batches", nargs="+", type=int, default=[1, 10])
+    parser.add_argument("--scale-repeats", type=int, default=5)
     args = parser.parse_args(argv)
-    if args.repeats < 1:
-        parser.error("--repeats must be positive")
+    if args.repeats < 1 or args.scale_repeats < 1 or min(args.scale_batches) < 1:
+        parser.error("--repeats, --scale-repeats and --scale-batches must be positive")
     require_writable(parser, [args.json])
     policy, _ = TSMaskPolicy.load(args.checkpoint)
     control_timestep = interface(trained_tasks(args.checkpoint)[0]).control_timestep
     result = run_bench(policy, args.repeats, control_timestep=control_timestep)
     result["control_timestep_s"] = control_timestep
+    if args.scales:
+        result.update(run_scales(policy.model, args.scales, policy.num_iters, tuple(args.scale_batches),
+                                 (1, torch.get_num_threads()), args.scale_repeats))
     result["checkpoint"] = os.path.relpath(args.checkpoint)        # no machine-specific prefix in the JSON
     result["checkpoint_sha256"] = hashlib.sha256(args.checkpoint.read_bytes()).hexdigest()
     result["command"] = "python -m tsmask_lite.bench " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -1,0 +1,96 @@
+"""The cost model's counting and arithmetic, the model scales, and ``bench --scales``."""
+
+import json
+import math
+
+import pytest
+import torch
+from torch import nn
+
+from tsmask_lite.experiments.bench import SHIPPED, main
+from tsmask_lite.experiments.cost_model import GPU_SPECS, HostConstants, gpu_constants, profile
+from tsmask_lite.experiments.scales import QWEN_SHAPES, SCALE_NAMES, crossover, random_observation, scale_model
+from tsmask_lite.pipeline.policy import TSMaskPolicy
+
+
+def test_profile_counts_a_linear_layers_flops_weight_bytes_and_calls():
+    layer = nn.Linear(8, 16)
+    x = torch.randn(4, 8)
+    counted = profile(lambda: layer(x), [layer])
+    assert counted.flops == 2 * 4 * 8 * 16
+    assert counted.weight_bytes == (16 * 8 + 16) * 4            # the weight and the bias, read once
+    assert counted.module_calls == 1 and counted.ops >= 1
+    assert profile(lambda: layer(x), []).weight_bytes == 0      # not a parameter of the modules named
+
+
+def test_an_embedding_lookup_reads_only_its_rows():
+    table = nn.Embedding(10_000, 32)
+    ids = torch.tensor([[1, 2, 3]])
+    assert profile(lambda: table(ids), [table]).weight_bytes == 3 * 32 * 4
+
+
+def test_attention_flops_are_the_two_products():
+    q, k, v = torch.randn(1, 2, 5, 8), torch.randn(1, 2, 7, 8), torch.randn(1, 2, 7, 8)
+    counted = profile(lambda: nn.functional.scaled_dot_product_attention(q, k, v), [])
+    assert counted.flops == 2 * 2 * 5 * 7 * (8 + 8)
+
+
+def test_prediction_is_the_slower_of_arithmetic_and_weight_reads_plus_overheads():
+    host = HostConstants(flop_rate=((1, 1e9), (100, 1e11)), bandwidth=1e9, op_overhead_s=1e-6,
+                         module_overhead_s=2e-6, threads=1)
+    assert host.rate(1) == 1e9 and host.rate(100) == 1e11 and host.rate(1000) == 1e11
+    assert math.isclose(host.rate(10), 1e9 + (1e11 - 1e9) * 0.5)            # linear in log(rows)
+    layer = nn.Linear(1000, 1000, bias=False)
+    x1, x100 = torch.randn(1, 1000), torch.randn(100, 1000)
+    one_row = profile(lambda: layer(x1), [layer])
+    # 2e6 FLOPs at 1e9/s = 2 ms against 4e6 bytes at 1e9/s = 4 ms: bandwidth-bound
+    assert math.isclose(one_row.predict_s(host), 4e-3 + one_row.ops * 1e-6 + 2e-6)
+    many_rows = profile(lambda: layer(x100), [layer])
+    # 2e8 FLOPs at 1e11/s = 2 ms against the same 4 ms of weights: still the weights
+    assert math.isclose(many_rows.predict_s(host), 4e-3 + many_rows.ops * 1e-6 + 2e-6)
+
+
+def test_gpu_constants_keep_the_hosts_python_overhead():
+    host = HostConstants(flop_rate=((1, 1e10),), bandwidth=1e10, op_overhead_s=5e-6, module_overhead_s=7e-6, threads=1)
+    for name in GPU_SPECS:
+        gpu = gpu_constants(name, host)
+        assert gpu.module_overhead_s == 7e-6 and gpu.bandwidth > 1e12
+
+
+def test_larger_scales_keep_the_course_inputs_and_align_one_block_per_layer():
+    policy, _ = TSMaskPolicy.load(SHIPPED)
+    course = policy.model
+    model = scale_model("qwen-6x256", course)
+    shape = QWEN_SHAPES["qwen-6x256"]
+    assert model.backbone.num_layers == model.expert.config.num_layers == shape.layers
+    assert model.expert.config.width == shape.width // 2 and (model.T, model.D) == (course.T, course.D)
+    tokens = model.decode(random_observation(model.backbone.config, 2), num_iters=2, greedy=True)
+    assert tokens.shape == (2, course.T, course.D)
+    assert scale_model("course", course) is course
+    with pytest.raises(ValueError, match="unknown scale 'qwen-7b'"):
+        scale_model("qwen-7b", course)
+
+
+def test_crossover_names_the_first_scale_past_the_factor():
+    rows = [{"name": name, "points": [{"batch": 1, "threads": 1, "ar_vs_remask": ratio}],
+             "gpu_predicted": {gpu: [{"batch": 1, "ar_vs_remask": 2 * ratio}] for gpu in GPU_SPECS}}
+            for name, ratio in zip(SCALE_NAMES, (1.0, 1.6, 3.5, 4.0))]
+    found = crossover(rows)
+    assert found["cpu_measured"] == SCALE_NAMES[2]
+    assert all(name == SCALE_NAMES[1] for name in found["gpu_predicted"].values())
+
+
+def test_bench_scales_writes_one_row_per_scale_with_predictions(tmp_path):
+    path = tmp_path / "bench.json"
+    main(["--repeats", "1", "--scales", "course", "--scale-batches", "1", "--scale-repeats", "1",
+          "--json", str(path)])
+    result = json.loads(path.read_text())
+    (row,) = result["scales"]
+    assert row["name"] == "course" and row["params"] > 0
+    for key in ("remask_ms", "ar_ms", "regression_ms"):
+        assert row[key] > 0
+        for point in row["points"]:
+            assert point["predicted_ms"][key] > 0 and point["profile"][key]["ops"] > 0
+    assert {p["threads"] for p in row["points"]} == {1, torch.get_num_threads()}
+    assert set(result["hosts"]) == {str(p["threads"]) for p in row["points"]}
+    assert set(result["crossover"]) == {"factor", "cpu_measured", "gpu_predicted"}
