@@ -36,8 +36,8 @@ def test_attention_flops_are_the_two_products():
 
 
 def test_prediction_is_the_slower_of_arithmetic_and_weight_reads_plus_overheads():
-    host = HostConstants(flop_rate=((1, 1e9), (100, 1e11)), bandwidth=1e9, op_overhead_s=1e-6,
-                         module_overhead_s=2e-6, threads=1)
+    host = HostConstants(flop_rate=((1, 1e9), (100, 1e11)), conv_rate=1e9, bandwidth=1e9, element_s=1e-9,
+                         op_overhead_s=1e-6, module_overhead_s=2e-6, threads=1)
     assert host.rate(1) == 1e9 and host.rate(100) == 1e11 and host.rate(1000) == 1e11
     assert math.isclose(host.rate(10), 1e9 + (1e11 - 1e9) * 0.5)            # linear in log(rows)
     layer = nn.Linear(1000, 1000, bias=False)
@@ -48,13 +48,19 @@ def test_prediction_is_the_slower_of_arithmetic_and_weight_reads_plus_overheads(
     many_rows = profile(lambda: layer(x100), [layer])
     # 2e8 FLOPs at 1e11/s = 2 ms against the same 4 ms of weights: still the weights
     assert math.isclose(many_rows.predict_s(host), 4e-3 + many_rows.ops * 1e-6 + 2e-6)
+    x = torch.randn(1000)
+    gelu = profile(lambda: nn.functional.gelu(x), [])
+    assert gelu.flops == 0 and math.isclose(gelu.predict_s(host), 1000 * 1e-9 + 1e-6)     # element-wise work
+    view = profile(lambda: x.view(10, 100), [])
+    assert math.isclose(view.predict_s(host), 1e-6)                                     # a view writes nothing
 
 
-def test_gpu_constants_keep_the_hosts_python_overhead():
-    host = HostConstants(flop_rate=((1, 1e10),), bandwidth=1e10, op_overhead_s=5e-6, module_overhead_s=7e-6, threads=1)
-    for name in GPU_SPECS:
-        gpu = gpu_constants(name, host)
-        assert gpu.module_overhead_s == 7e-6 and gpu.bandwidth > 1e12
+def test_an_eager_gpu_pays_the_hosts_python_overhead_and_a_graph_does_not():
+    host = HostConstants(flop_rate=((1, 1e10),), conv_rate=1e10, bandwidth=1e10, element_s=1e-9, op_overhead_s=5e-6,
+                         module_overhead_s=7e-6, threads=1)
+    gpus = {name: gpu_constants(name, host) for name in GPU_SPECS}
+    assert {g.module_overhead_s for g in gpus.values()} == {7e-6, 0.0}
+    assert all(g.bandwidth > 1e12 for g in gpus.values())
 
 
 def test_larger_scales_keep_the_course_inputs_and_align_one_block_per_layer():
@@ -76,8 +82,10 @@ def test_crossover_names_the_first_scale_past_the_factor():
              "gpu_predicted": {gpu: [{"batch": 1, "ar_vs_remask": 2 * ratio}] for gpu in GPU_SPECS}}
             for name, ratio in zip(SCALE_NAMES, (1.0, 1.6, 3.5, 4.0))]
     found = crossover(rows)
-    assert found["cpu_measured"] == SCALE_NAMES[2]
-    assert all(name == SCALE_NAMES[1] for name in found["gpu_predicted"].values())
+    assert found["cpu_measured"] == {"first_scale": SCALE_NAMES[2], "max_ratio": 4.0, "max_ratio_scale": SCALE_NAMES[3]}
+    assert all(g["first_scale"] == SCALE_NAMES[1] for g in found["gpu_predicted"].values())
+    rows[2]["points"][0]["ar_vs_remask"] = rows[3]["points"][0]["ar_vs_remask"] = 2.0
+    assert crossover(rows)["cpu_measured"]["first_scale"] is None
 
 
 def test_bench_scales_writes_one_row_per_scale_with_predictions(tmp_path):

@@ -1,28 +1,30 @@
-r"""A cost model of one forward pass: arithmetic, weight reads and per-operation overhead.
+r"""A cost model of one forward pass: arithmetic, weight reads, element-wise work and overheads.
 
-Each aten operation of a pass costs the slower of its arithmetic and its weight reads, plus a fixed
-overhead for being an operation at all (dispatch, allocation), and each ``nn.Module`` call a fixed
-Python overhead of its own:
+Each aten operation of a pass costs the slower of its arithmetic and its weight reads (a product or
+a convolution) or its elements' share (element-wise work and reductions), plus a fixed overhead for
+being an operation at all (dispatch, allocation); each ``nn.Module`` call adds a fixed Python overhead:
 
-$$ t_\text{pass} = \sum_{o \in \text{ops}} \max\!\Big(\frac{F_o}{P}, \frac{W_o}{B}\Big)
-   + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
+$$ t_\text{pass} = \sum_{o\,\in\,\text{products}} \max\!\Big(\frac{F_o}{P(m_o)}, \frac{W_o}{B}\Big)
+   + \sum_{o\,\in\,\text{others}} E_o\,c_\text{elem} + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
 
 with $F_o$ the operation's floating-point operations, $W_o$ the bytes of the parameters it reads,
-$P$ the FLOP rate and $B$ the memory bandwidth. A matrix product with few rows (a pass over 32
-tokens has 32) runs well below the peak rate, so $P = P(m_o)$ depends on the operation's row count
-$m_o$, interpolated in $\log m$ between measured points. The constants are measured by
-micro-benchmarks (``measure_host``): products of m x 1024 by 1024 x 1024 matrices for $P(m)$ (m from 1
-to 1024), a matrix-vector product over a matrix larger
-than the caches for $B$ (what a one-token pass does to its weights), a loop of small functional
-operations for $c_\text{op}$, and a stack of tiny layers for $c_\text{module}$ (its time less its
-operations' share). The module term is the fourth constant beyond the plain roofline-plus-dispatch
-model: at the course's size about a third of a pass is Python module calls. ``profile`` counts
-$F_o$, $W_o$, the operations and the module calls of any callable by running it once under a
-``TorchDispatchMode``. At the course's size a pass is almost all overhead, so seven ReMask passes over 32 tokens cost about seven one-token
-passes; at the paper's size a one-token pass is bound by $W/B$ and a 32-token pass costs about
-what one token costs, the regime of the paper's speed argument (Sec. "Training and Inference").
+$m_o$ its row count (a pass over 32 tokens has 32: a product with few rows runs well below the
+peak rate, so the rate $P(m)$ is interpolated in $\log m$ between measured points), $B$ the
+memory bandwidth and $E_o$ the elements an element-wise operation writes (views write none).
+Convolutions take their own rate $P_\text{conv}$ (few channels: far below a product's). The
+constants are measured by micro-benchmarks (``measure_host``): m x 1024 by 1024 x 1024 products for
+$P(m)$, m from 1 to 1024; a 16-channel 3 x 3 convolution of stride 2 on a 32 x 32 map, the course
+encoder's shape, for $P_\text{conv}$; a matrix-vector product over a matrix larger than the caches for $B$
+(what a one-token pass does to its weights); GELU, add and softmax over 65,536 numbers for
+$c_\text{elem}$; a loop of small functional operations for $c_\text{op}$; and a stack of tiny
+layers for $c_\text{module}$ (its time less its operations' share). ``profile`` counts all of it for
+any callable by running it once under a ``TorchDispatchMode``.
 
-``GPU_SPECS`` holds a GPU's constants from its data sheet (not measured here) to predict that regime.
+At the course's size a pass is almost all overhead, so seven ReMask passes over 32 tokens cost about
+seven one-token passes; at the paper's size a one-token pass is bound by $W/B$ and a 32-token pass
+costs about what one token costs, the regime of the paper's speed argument (Sec. "Training and
+Inference"). ``GPU_SPECS`` holds a GPU's constants from its data sheet (not measured here) to
+predict that regime.
 """
 
 from __future__ import annotations
@@ -41,10 +43,12 @@ from tsmask_lite.experiments.timing import median_ms
 
 @dataclass(frozen=True)
 class HostConstants:
-    """The three constants of the cost model for one thread count."""
+    """The constants of the cost model for one thread count (the module docstring's equation)."""
 
     flop_rate: tuple[tuple[int, float], ...]   # (rows m, FLOP/s) of m x 1024 by 1024 x 1024 float32 products
+    conv_rate: float           # FLOP/s of a 16-channel 3 x 3, stride-2 convolution of a 32 x 32 map
     bandwidth: float           # bytes/s of weight reads (a matrix-vector product over a large matrix)
+    element_s: float           # seconds per element written by element-wise work
     op_overhead_s: float       # seconds per aten operation on tiny tensors
     module_overhead_s: float   # seconds per nn.Module call beyond its operations
     threads: int
@@ -67,18 +71,25 @@ class HostConstants:
 @dataclass
 class PassProfile:
     """What ``profile`` counted for one call: total FLOPs, parameter bytes read, operations, module
-    calls, and each operation's (FLOPs, weight bytes, rows) for the per-operation maximum."""
+    calls, and per operation (kind, FLOPs, weight bytes, rows, elements written) for the sum."""
 
     flops: float
     weight_bytes: float
     ops: int
     module_calls: int
-    per_op: list[tuple[float, float, float]]
+    per_op: list[tuple[str, float, float, float, float]]
 
     def predict_s(self, host: HostConstants) -> float:
         """Predicted seconds on ``host`` (the module docstring's equation)."""
-        return (sum(max(f / host.rate(m) if f else 0.0, b / host.bandwidth) for f, b, m in self.per_op)
-                + self.ops * host.op_overhead_s + self.module_calls * host.module_overhead_s)
+        work = 0.0
+        for kind, flops, weight, rows, elements in self.per_op:
+            if kind == "product":
+                work += max(flops / host.rate(rows), weight / host.bandwidth)
+            elif kind == "conv":
+                work += max(flops / host.conv_rate, weight / host.bandwidth)
+            else:
+                work += elements * host.element_s
+        return work + self.ops * host.op_overhead_s + self.module_calls * host.module_overhead_s
 
     def summary(self) -> dict:
         """The totals, JSON-ready."""
@@ -92,31 +103,36 @@ def _attention_flops(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> float
     return 2.0 * math.prod(batch) * lq * k.shape[-2] * (e + v.shape[-1])
 
 
-def _flops(func, args: tuple, kwargs: dict, out) -> tuple[float, float]:
-    """FLOPs and row count of one aten operation: torch's formulas where it has one (mm, addmm, bmm,
-    convolution), and the composite operations that inference mode keeps whole (linear, conv2d,
-    matmul, scaled dot-product attention, the fused transformer encoder layer); (0, 0) for
-    element-wise work."""
+def _flops(func, args: tuple, kwargs: dict, out) -> tuple[str, float, float]:
+    """Kind ("product", "conv" or "other"), FLOPs and row count of one aten operation: torch's
+    formulas where it has one (mm, addmm, bmm), and the composite operations that inference mode
+    keeps whole (linear, matmul, conv2d, scaled dot-product attention, the fused transformer
+    encoder layer); element-wise work and reductions are "other", with no FLOPs counted."""
     packet = func._overloadpacket
     name = packet.__name__
     if name in ("linear", "matmul"):
         rows = out.numel() / out.shape[-1]
-        return 2.0 * rows * out.shape[-1] * args[0].shape[-1], rows
+        return "product", 2.0 * rows * out.shape[-1] * args[0].shape[-1], rows
     if name in ("conv2d", "convolution", "_convolution"):
-        w = args[1]
-        rows = out.numel() / out.shape[1]
-        return 2.0 * out.numel() * w[0].numel(), rows
+        return "conv", 2.0 * out.numel() * args[1][0].numel(), out.numel() / out.shape[1]
     if "scaled_dot_product" in name:
         q = args[0]
-        return _attention_flops(*args[:3]), q.numel() / q.shape[-1]
+        return "product", _attention_flops(*args[:3]), q.numel() / q.shape[-1]
     if name == "_transformer_encoder_layer_fwd":
         src, embed_dim = args[0], args[1]
         weights = (args[3], args[5], args[14], args[16])       # qkv, output projection, the FFN's two
         tokens = src.numel() / embed_dim
-        return (2.0 * tokens * sum(w.numel() for w in weights) + 4.0 * tokens * src.shape[-2] * embed_dim, tokens)
+        return ("product", 2.0 * tokens * sum(w.numel() for w in weights) + 4.0 * tokens * src.shape[-2] * embed_dim,
+                tokens)
     if packet in flop_registry:                                 # mm, addmm, bmm, baddbmm
-        return float(flop_registry[packet](*args, **kwargs, out_val=out)), out.numel() / out.shape[-1]
-    return 0.0, 0.0
+        return "product", float(flop_registry[packet](*args, **kwargs, out_val=out)), out.numel() / out.shape[-1]
+    return "other", 0.0, 0.0
+
+
+def _is_view(func) -> bool:
+    """True for an operation that returns an alias of its input without writing it (view, permute, ...)."""
+    returns = func._schema.returns
+    return bool(returns) and returns[0].alias_info is not None and not returns[0].alias_info.is_write
 
 
 class _Counter(TorchDispatchMode):
@@ -126,12 +142,12 @@ class _Counter(TorchDispatchMode):
     def __init__(self, parameter_storages: set[int]) -> None:
         super().__init__()
         self.parameter_storages = parameter_storages
-        self.per_op: list[tuple[float, float, float]] = []
+        self.per_op: list[tuple[str, float, float, float, float]] = []
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         out = func(*args, **kwargs)
-        flops, rows = _flops(func, args, kwargs, out)
+        kind, flops, rows = _flops(func, args, kwargs, out)
         seen, weight = set(), 0.0
         for a in (*args, *kwargs.values()):
             if isinstance(a, torch.Tensor) and a.untyped_storage().data_ptr() in self.parameter_storages:
@@ -141,7 +157,10 @@ class _Counter(TorchDispatchMode):
                     weight += a.numel() * a.element_size()
         if func._overloadpacket.__name__ == "embedding":
             weight = out.numel() * out.element_size()
-        self.per_op.append((flops, weight, rows))
+        elements = 0.0
+        if kind == "other" and isinstance(out, torch.Tensor) and not _is_view(func):
+            elements = float(out.numel())
+        self.per_op.append((kind, flops, weight, rows, elements))
         return out
 
 
@@ -163,7 +182,7 @@ def profile(fn: Callable[[], object], modules: list[nn.Module]) -> PassProfile:
     finally:
         hook.remove()
     per_op = counter.per_op
-    return PassProfile(sum(o[0] for o in per_op), sum(o[1] for o in per_op), len(per_op), calls[0], per_op)
+    return PassProfile(sum(o[1] for o in per_op), sum(o[2] for o in per_op), len(per_op), calls[0], per_op)
 
 
 def _tiny_layers(width: int = 16, depth: int = 32) -> nn.Module:
@@ -173,7 +192,7 @@ def _tiny_layers(width: int = 16, depth: int = 32) -> nn.Module:
 
 def measure_host(threads: int, repeats: int = 20, rows_measured: tuple[int, ...] = (1, 4, 16, 32, 64, 256, 1024),
                  bandwidth_shape: tuple[int, int] = (8192, 4096)) -> HostConstants:
-    """Measure the four constants on this machine at ``threads`` threads (medians over ``repeats``).
+    """Measure the constants on this machine at ``threads`` threads (medians over ``repeats``).
 
     ``bandwidth_shape``: the float32 matrix read by the matrix-vector product (128 MiB by default,
     larger than any CPU cache, so it is read from memory each time)."""
@@ -184,9 +203,19 @@ def measure_host(threads: int, repeats: int = 20, rows_measured: tuple[int, ...]
         a = torch.randn(rows, 1024, generator=g)
         ms = median_ms(lambda a=a: nn.functional.linear(a, b), repeats, 3, threads)["median"]
         rates.append((rows, 2.0 * rows * 1024 * 1024 / (ms / 1e3)))
+    image = torch.randn(1, 16, 32, 32, generator=g)
+    kernel = torch.randn(16, 16, 3, 3, generator=g)
+    conv_ms = median_ms(lambda: nn.functional.conv2d(image, kernel, stride=2, padding=1), repeats, 3, threads)["median"]
     w = torch.randn(*bandwidth_shape, generator=g)
     v = torch.randn(bandwidth_shape[1], generator=g)
     matvec_ms = median_ms(lambda: w @ v, repeats, 3, threads)["median"]
+    numbers = torch.randn(256, 256, generator=g)
+
+    def element_wise() -> None:
+        nn.functional.gelu(numbers)
+        numbers + numbers
+        numbers.softmax(-1)
+
     x, small_w, small_b = torch.randn(1, 16, generator=g), torch.randn(16, 16, generator=g), torch.randn(16, generator=g)
 
     def small_ops() -> None:           # the kinds of operation a pass is made of, on tiny tensors
@@ -204,21 +233,30 @@ def measure_host(threads: int, repeats: int = 20, rows_measured: tuple[int, ...]
             tiny(x)
 
     op_s = median_ms(small_ops, repeats, 3, threads)["median"] / 1e3 / profile(small_ops, []).ops
+    element_s = max(0.0, median_ms(element_wise, repeats, 3, threads)["median"] / 1e3 - 3 * op_s) / (3 * numbers.numel())
     layers = profile(tiny_layers, [tiny])
     layers_s = median_ms(tiny_layers, repeats, 3, threads)["median"] / 1e3
-    return HostConstants(flop_rate=tuple(rates),
-                         bandwidth=w.numel() * w.element_size() / (matvec_ms / 1e3), op_overhead_s=op_s,
+    return HostConstants(flop_rate=tuple(rates), conv_rate=2.0 * image.numel() / 4 * kernel[0].numel() / (conv_ms / 1e3),
+                         bandwidth=w.numel() * w.element_size() / (matvec_ms / 1e3), element_s=element_s,
+                         op_overhead_s=op_s,
                          module_overhead_s=max(0.0, layers_s - layers.ops * op_s) / layers.module_calls,
                          threads=threads)
 
 
 # A GPU's data-sheet constants (not measured here): float32 without tensor cores (PyTorch's default
-# for float32 matrix products) at every row count and HBM3 bandwidth, with an assumed eager-PyTorch cost of 6 us per
-# operation (dispatch and kernel launch). The Python around the modules runs on the host whatever the
-# device, so a prediction takes the measured host's module overhead (``gpu_constants``).
-GPU_SPECS = {"nvidia-h100-sxm": {"flop_rate": ((1, 67e12),), "bandwidth": 3.35e12, "op_overhead_s": 6e-6}}
+# for float32 matrix products) at every row count, HBM3 bandwidth (an element-wise operation reads
+# and writes 4 bytes per element at it), and two ways of driving it: eager PyTorch, with an assumed
+# 6 us per operation (dispatch and kernel launch) and the host's Python around every module (the
+# measured host's module overhead, ``gpu_constants``); and a captured CUDA graph replayed, with an
+# assumed 1 us between kernels and no Python.
+_H100 = {"flop_rate": ((1, 67e12),), "conv_rate": 67e12, "bandwidth": 3.35e12, "element_s": 4 * 2 / 3.35e12}
+GPU_SPECS = {"nvidia-h100-sxm, eager": {**_H100, "op_overhead_s": 6e-6, "python": True},
+             "nvidia-h100-sxm, cuda graph": {**_H100, "op_overhead_s": 1e-6, "python": False}}
 
 
 def gpu_constants(name: str, host: HostConstants) -> HostConstants:
-    """The cost model's constants for GPU ``name`` of ``GPU_SPECS`` driven from ``host``."""
-    return HostConstants(**GPU_SPECS[name], module_overhead_s=host.module_overhead_s, threads=0)
+    """The cost model's constants for GPU ``name`` of ``GPU_SPECS``, driven from ``host`` (whose
+    Python module overhead an eager GPU pass pays too)."""
+    spec = dict(GPU_SPECS[name])
+    python = spec.pop("python")
+    return HostConstants(**spec, module_overhead_s=host.module_overhead_s if python else 0.0, threads=0)

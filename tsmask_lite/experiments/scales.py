@@ -19,7 +19,9 @@ the regression head one hidden layer of the expert's width. All scales keep the 
 Each row times, at each batch size and thread count, one chunk of ReMask (the backbone once, I
 expert passes over all T x D tokens, greedy), autoregressive decoding (the backbone once, T x D
 one-token passes with a key-value cache, greedy) and regression (the backbone once, one pass), and
-profiles each once (``cost_model.profile``) so the cost model can predict it.
+profiles each once (``cost_model.profile``) so the cost model can predict it. The lite VLM's
+encoder layers run without PyTorch's fused inference fast path here, so every operation that is
+timed is one the profile counts (the fast path hides about 20 operations inside one).
 """
 
 from __future__ import annotations
@@ -160,15 +162,18 @@ def bench_scale(name: str, course: TSMaskModel, num_iters: int, batches: tuple[i
 
 
 def crossover(rows: list[dict], factor: float = 3.0) -> dict:
-    """The smallest scale whose autoregressive time is at least ``factor`` times ReMask's, at batch 1
-    on one thread as measured, and as the cost model predicts on each GPU (None where no scale is)."""
-    def first(pairs) -> str | None:
-        return next((name for name, ratio in pairs if ratio >= factor), None)
+    """Where the autoregressive time first reaches ``factor`` times ReMask's at batch 1 (the smallest
+    such scale, or None), with the largest ratio seen and its scale: measured on one thread, and as
+    the cost model predicts for each GPU setting of ``GPU_SPECS``."""
+    def summary(pairs: list[tuple[str, float]]) -> dict:
+        best = max(pairs, key=lambda pair: pair[1])
+        return {"first_scale": next((name for name, ratio in pairs if ratio >= factor), None),
+                "max_ratio": best[1], "max_ratio_scale": best[0]}
 
-    measured = first((r["name"], p["ar_vs_remask"]) for r in rows for p in r["points"]
-                     if p["batch"] == 1 and p["threads"] == 1)
-    gpus = {gpu: first((r["name"], p["ar_vs_remask"]) for r in rows for p in r["gpu_predicted"][gpu] if p["batch"] == 1)
-            for gpu in GPU_SPECS}
+    measured = summary([(r["name"], p["ar_vs_remask"]) for r in rows for p in r["points"]
+                        if p["batch"] == 1 and p["threads"] == 1])
+    gpus = {gpu: summary([(r["name"], p["ar_vs_remask"]) for r in rows for p in r["gpu_predicted"][gpu]
+                          if p["batch"] == 1]) for gpu in GPU_SPECS}
     return {"factor": factor, "cpu_measured": measured, "gpu_predicted": gpus}
 
 
@@ -179,6 +184,11 @@ def run_scales(course: TSMaskModel, names: list[str], num_iters: int, batches: t
     if unknown:
         raise ValueError(f"unknown scale(s) {', '.join(unknown)}; known: {', '.join(SCALE_NAMES)}")
     hosts = {n: measure_host(n, host_repeats) for n in threads}
-    rows = [bench_scale(name, course, num_iters, batches, threads, repeats, hosts) for name in names]
+    fastpath = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)       # so the counter sees each operation it times
+    try:
+        rows = [bench_scale(name, course, num_iters, batches, threads, repeats, hosts) for name in names]
+    finally:
+        torch.backends.mha.set_fastpath_enabled(fastpath)
     return {"scales": rows, "hosts": {str(n): h.to_dict() for n, h in hosts.items()},
             "gpu_specs": GPU_SPECS, "crossover": crossover(rows)}
