@@ -8,9 +8,9 @@ import torch
 from torch import nn
 
 from tsmask_lite.experiments.bench import SHIPPED, main
-from tsmask_lite.experiments.cost_model import GPU_SPECS, HostConstants, gpu_constants, profile
 from tsmask_lite.experiments.scales import QWEN_SHAPES, SCALE_NAMES, crossover, random_observation, scale_model
 from tsmask_lite.pipeline.policy import TSMaskPolicy
+from tsmask_lite.utils.cost_model import GPU_SPECS, HostConstants, gpu_constants, profile
 
 
 def test_profile_counts_a_linear_layers_flops_weight_bytes_and_calls():

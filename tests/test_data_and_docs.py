@@ -390,8 +390,9 @@ def check_expert(where, arguments, rows):
 
 def check_values(where, arguments, rows):
     """Rows of ``| what | value | key |``: ``key`` is a path into the JSON, ``a.b.0`` or ``a[x.y].b`` (brackets
-    for a key with dots, numbers for list items), ``x100`` after it compares the value as a percentage. The
-    JSON is the row's ``JSON`` cell if the table has one, else the marker's FILE."""
+    for a key with dots, numbers for list items); ``xF`` after it (a space before) compares F times the value
+    (``x100``: a percentage, ``x1e-9``: giga). The JSON is the row's ``JSON`` cell if the table has one, else
+    the marker's FILE."""
     default = resolve(arguments[0])[0] if arguments else None
     cited = []
     for row in rows:
@@ -399,16 +400,45 @@ def check_values(where, arguments, rows):
         path = resolve(column(row, "JSON"))[0] if column(row, "JSON") else default
         cited.append(path)
         key = column(row, "key").strip("` ")
-        scale = 100 if key.endswith(" x100") else 1
+        factor = re.search(r" x(\S+)$", key)
+        scale = float(factor.group(1)) if factor else 1
+        key = key[:factor.start()] if factor else key
         value = load(path)
-        for bracketed, plain in re.findall(r"\[([^\]]+)\]|([^.\[\]]+)", key.removesuffix(" x100").strip("` ")):
+        for bracketed, plain in re.findall(r"\[([^\]]+)\]|([^.\[\]]+)", key.strip("` ")):
             part = bracketed or plain
             value = value[int(part)] if isinstance(value, list) else value[part]
         check_numbers(label, column(row, "value"), [scale * value])
     return cited
 
 
-CHECKERS = {"runs": check_runs, "suites": check_suites, "ablation": check_ablation, "bench": check_bench,
+def check_scales(where, arguments, rows):
+    """Rows of ``bench --scales``: ``scale``, ``batch`` and ``threads`` name a point of the marker's FILE; the
+    ``(ms)`` columns are its medians, ``AR / ReMask`` their ratio, the ``error`` columns the cost model's
+    prediction error in percent (predicted / measured - 1)."""
+    path = resolve(arguments[0])[0]
+    scales = {row["name"]: row for row in load(path)["scales"]}
+    keys = {"remask": "remask_ms", "ar": "ar_ms", "regression": "regression_ms"}
+    for row in rows:
+        name = column(row, "scale").strip("` ")
+        label = f"{where}, row '{name}'"
+        assert name in scales, f"{label}: not a scale of {path}"
+        batch, threads = int(column(row, "batch")), int(column(row, "threads"))
+        point = next((p for p in scales[name]["points"] if p["batch"] == batch and p["threads"] == threads), None)
+        assert point is not None, f"{label}: {path} has no point at batch {batch}, {threads} threads"
+        for header, cell in row.items():
+            words = header.lower().split()
+            if words[-1] == "(ms)":
+                check_numbers(label, cell, [point[keys[words[0]]]])
+            elif header.lower() == "ar / remask":
+                check_numbers(label, cell, [point["ar_vs_remask"]])
+            elif words[-1] == "error":
+                check_numbers(label, cell, [100 * point["prediction_error"][keys[words[0]]]])
+            elif header.lower() == "parameters (m)":
+                check_numbers(label, cell, [scales[name]["params"] / 1e6])
+    return [path]
+
+
+CHECKERS = {"runs": check_runs, "scales": check_scales, "suites": check_suites, "ablation": check_ablation, "bench": check_bench,
             "training": check_training, "expert": check_expert, "values": check_values,
             "closed_loop": check_closed_loop}
 

@@ -301,3 +301,23 @@ def test_first_success_checker():
     assert "restarts the count" in check_first_success(total_not_consecutive).message
     zero_based = check_first_success(lambda r: None if solutions.first_success(r) is None else solutions.first_success(r) - 1)
     assert "count steps from 1" in zero_based.message
+
+
+def test_product_ms_checker():
+    from tsmask_lite.course.exercises import check_product_ms
+
+    assert check_product_ms(solutions.product_ms).passed
+    assert check_product_ms(stub).status == "not attempted yet"
+
+    def summed(flops, weight_bytes, rows, host):
+        return 1000 * (flops / host.rate(rows) + weight_bytes / host.bandwidth)
+
+    def peak_rate(flops, weight_bytes, rows, host):
+        return 1000 * max(flops / host.flop_rate[-1][1], weight_bytes / host.bandwidth)
+
+    def seconds(flops, weight_bytes, rows, host):
+        return solutions.product_ms(flops, weight_bytes, rows, host) / 1000
+
+    assert "max, not sum" in check_product_ms(summed).message
+    assert "host.rate(rows)" in check_product_ms(peak_rate).message
+    assert "milliseconds" in check_product_ms(seconds).message

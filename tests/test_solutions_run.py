@@ -23,7 +23,7 @@ from tsmask_lite.course import solutions
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 MARKER = re.compile(r"# EXERCISE: (\w+)")
-WITH_EXERCISES = sorted(NOTEBOOKS.glob("0[1-7]_*.ipynb"))        # every notebook but 00 (the welcome)
+WITH_EXERCISES = sorted(p for p in NOTEBOOKS.glob("[0-9][0-9]_*.ipynb") if not p.name.startswith("00_"))   # all but the welcome
 
 
 def exercises(nb) -> list[tuple[int, int, str]]:

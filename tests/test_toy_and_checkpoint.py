@@ -14,8 +14,8 @@ from tsmask_lite.course.toy_task import (
     save_toy_model,
     train_toy_model,
 )
-from tsmask_lite.experiments.timing import interleaved_median_ms, median_ms
 from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
+from tsmask_lite.utils.timing import interleaved_median_ms, median_ms
 
 
 def test_checkpoint_round_trip_and_errors(tmp_path):

@@ -4,14 +4,14 @@ data/results/train_step_ab/run_1-3.json. Run from the repository root:
 `.venv/bin/python tools/train_step_ab.py ROUNDS STEPS_PER_ROUND` (prints the JSON). run_1-3.json (`6 10`, whose
 "command" fields name this script's earlier path, data/results/train_step_ab/measure.py) came from an earlier
 form of this script with its own alternation loop (3 warm-up steps per variant, per-round times kept); it now calls
-`tsmask_lite.experiments.timing.interleaved_median_ms` for the same alternation."""
+`tsmask_lite.utils.timing.interleaved_median_ms` for the same alternation."""
 import json
 import sys
 
 import torch
 
 import tsmask_lite.losses as L
-from tsmask_lite.experiments.timing import interleaved_median_ms
+from tsmask_lite.utils.timing import interleaved_median_ms
 from tsmask_lite.pipeline.policy import CAMERAS
 from tsmask_lite.pipeline.train import (
     TrainConfig,

@@ -36,4 +36,5 @@ COURSE_MAP = [
     ("06_train_policy", "train the policy"),
     ("07_evaluate_and_view", "evaluate, 3D rollouts"),
     ("08_dm_control_own_tasks", "dm_control's Jaco-arm tasks"),
+    ("09_decoding_at_scale", "decoding speed at scale"),
 ]

@@ -48,10 +48,10 @@ from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.bridge import BridgeAttention, RotaryEmbedding
 from tsmask_lite.course.exercises import check_bridge_scores
 from tsmask_lite.course.viz import CYCLE, draw_layer_alignment, plot_attention, plot_curves
-from tsmask_lite.experiments.timing import median_ms
 from tsmask_lite.instruction import WordTokenizer
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.utils.runtime import fast_mode, seed_everything
+from tsmask_lite.utils.timing import median_ms
 from tsmask_lite.vlm import BackboneOutput, LiteVLM, VLMConfig
 
 FAST = fast_mode()                  # TSMASK_FAST=1: fewer timing repeats, same steps

@@ -59,10 +59,10 @@ from tsmask_lite.course.toy_task import (
 )
 from tsmask_lite.course.viz import CYCLE, plot_curves, plot_decode_history, plot_mask_row
 from tsmask_lite.decoding import remask_counts, remask_decode
-from tsmask_lite.experiments.timing import median_ms
 from tsmask_lite.losses import masked_token_loss, unroll_inputs
 from tsmask_lite.masking import temporal_spatial_mask
 from tsmask_lite.utils.runtime import fast_mode, seed_everything
+from tsmask_lite.utils.timing import median_ms
 
 FAST = fast_mode()                      # TSMASK_FAST=1: fewer steps and samples, same steps of the notebook
 TRAIN_FROM_SCRATCH = False              # True: train the toy model here instead of loading the shipped one

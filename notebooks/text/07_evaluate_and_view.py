@@ -237,18 +237,19 @@ for table in ablations.values():
 
 # %% [markdown]
 # **In the paper's metric.** Table III by closed-loop success (one training budget; 50 layouts per long task, 20
-# per other task). The `seeds` column says how many training seeds are in so far: a first look. With one seed, 1D at the same r loses 15 points on long, 1D at the matched masked
-# fraction none: here the number of masked tokens, not their pattern, carries the gain.
+# per other task), one value per training seed so far: a first look. On seed 0, 1D at the same r loses 15 points on
+# long, 1D at the matched fraction none. The 2D variant's two seeds differ by 4-6 points: as big as the effects.
 
 # %%
 closed = json.loads((RESULTS / "ablations_closed_loop.json").read_text())
 PAPER_TABLE_III = {"2d": (95.7, 91.6), "1d": (93.3, 85.0)}       # average and long, LIBERO
 print(f"{closed['command']}\nbudget: {closed['budget']['steps']} steps of batch {closed['budget']['batch_size']}")
-print(f"{'variant':>11} {'seeds':>6} {'average':>8} {'long':>6} {'paper average, long':>21}")
+print(f"{'variant':>11} {'seeds':>6} {'average (%)':>12} {'long (%)':>12} {'paper average, long':>21}")
 for variant, v in closed["variants"].items():
     paper = "{:.1f}, {:.1f}".format(*PAPER_TABLE_III[variant]) if variant in PAPER_TABLE_III else "-"
-    print(f"{variant:>11} {len(v['seeds']):6d} {100 * np.mean(v['average_success']):7.1f}% "
-          f"{100 * np.mean(v['long_success']):5.1f}% {paper:>21}")
+    per_seed = {key: ", ".join(f"{100 * x:.1f}" for x in v[key]) for key in ("average_success", "long_success")}
+    print(f"{variant:>11} {str(v['seeds']):>6} {per_seed['average_success']:>12} {per_seed['long_success']:>12} "
+          f"{paper:>21}")
 assert all(len(v["average_success"]) == len(v["seeds"]) >= 1 for v in closed["variants"].values())
 
 # %% [markdown]

@@ -6,7 +6,8 @@ A student fills a small function in a notebook and passes it to a ``check_*`` he
 student's function with the library's own implementation (``UniformActionTokenizer.encode``,
 ``masking.temporal_stage``, ``BridgeAttention``, ``decoding.remask_decode``, ``PickPlaceTask.stage_done``,
 ``losses.masked_token_loss``, ``pipeline.evaluate.wilson_interval`` and ``paired_comparison``,
-``envs.dmc.SuccessTracker``) on probes that no rounding decides; worked answers, written as a student would, are in ``course/solutions.py``.
+``envs.dmc.SuccessTracker``, ``utils.cost_model.PassProfile``) on probes that no rounding decides;
+worked answers, written as a student would, are in ``course/solutions.py``.
 Modules that need MuJoCo or the pipeline are imported inside the checkers that use them, so that
 importing this module stays light.
 """
@@ -539,3 +540,44 @@ def check_first_success(first_success: Callable[[list], int | None]) -> CheckRes
                 hint = f": a step below {SUCCESS_REWARD} restarts the count; {SUCCESS_STEPS} must be consecutive"
             return CheckResult(WRONG, f"{label}: returned {got!r}, expected {want!r}{hint}")
     return CheckResult(CORRECT, f"all {len(probes)} reward sequences agree with SuccessTracker.")
+
+
+def _product_probes():
+    from tsmask_lite.utils.cost_model import HostConstants
+
+    host = HostConstants(flop_rate=((1, 2e10), (32, 7e10), (1024, 9e10)), conv_rate=1e10, bandwidth=2.5e10,
+                         element_s=1e-9, op_overhead_s=6e-6, module_overhead_s=7e-6, threads=1)
+    width = 896                                       # one 896 x 4 * 896 FFN product, the paper backbone's shape
+    weights = 4.0 * width * 4 * width
+    return host, [(2.0 * rows * width * 4 * width, weights, rows, label)
+                  for rows, label in ((1, "one token (bandwidth-bound)"), (32, "32 tokens"),
+                                      (10, "10 rows, between the measured points"), (320, "320 rows"),
+                                      (4096, "4096 rows, past the last measured point"))]
+
+
+def check_product_ms(product_ms: Callable[..., float]) -> CheckResult:
+    """Check a student's ``product_ms(flops, weight_bytes, rows, host)``: the cost model's time of one
+    matrix product in ms, max(F / P(rows), W / B), against ``PassProfile.predict_s`` with the
+    overheads taken out, on products from one row to 4096 at the paper backbone's width."""
+    from tsmask_lite.utils.cost_model import PassProfile
+
+    host, probes = _product_probes()
+    for flops, weights, rows, label in probes:
+        want = 1e3 * (PassProfile(flops, weights, 0, 0, [("product", flops, weights, rows, 0.0)]).predict_s(host))
+        got, failed = _attempt(product_ms, (flops, weights, rows, host), f"product_ms ({label})")
+        if failed:
+            return failed
+        if not isinstance(got, (int, float)) or not math.isclose(float(got), want, rel_tol=1e-6):
+            hint = ""
+            if isinstance(got, (int, float)):
+                compute, memory = 1e3 * flops / host.rate(rows), 1e3 * weights / host.bandwidth
+                if math.isclose(float(got), compute + memory, rel_tol=1e-6):
+                    hint = ": the two costs overlap, so the slower one decides (max, not sum)"
+                elif math.isclose(float(got), 1e3 * flops / host.flop_rate[-1][1], rel_tol=1e-6) or math.isclose(
+                        float(got), max(1e3 * flops / host.flop_rate[-1][1], memory), rel_tol=1e-6):
+                    hint = ": use host.rate(rows), the FLOP rate of a product with that many rows"
+                elif math.isclose(float(got), want / 1e3, rel_tol=1e-6):
+                    hint = ": return milliseconds, not seconds"
+            return CheckResult(WRONG, f"{label}: returned {got!r}, expected {want:.4g} ms{hint}")
+    return CheckResult(CORRECT, f"all {len(probes)} products agree with the cost model, from bandwidth-bound to "
+                                f"compute-bound.")

@@ -111,3 +111,8 @@ def first_success(rewards: list) -> int | None:
         if streak == 10:
             return step
     return None
+
+
+def product_ms(flops: float, weight_bytes: float, rows: float, host) -> float:
+    """Notebook 09: one matrix product's time, the slower of its arithmetic and its weight reads, in ms."""
+    return 1000 * max(flops / host.rate(rows), weight_bytes / host.bandwidth)

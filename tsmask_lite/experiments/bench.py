@@ -22,7 +22,7 @@ digest, so a file later replaced at that path is not mistaken for what was timed
 
 ``--scales course qwen-6x256 qwen-12x512 qwen2.5-0.5b`` adds ``scales``: the same decoders at larger
 model sizes up to the paper's backbone, at each ``--scale-batches`` size on one thread and all threads,
-each point beside the cost model's prediction (``experiments/scales.py``, ``experiments/cost_model.py``),
+each point beside the cost model's prediction (``experiments/scales.py``, ``utils/cost_model.py``),
 with ``hosts`` (the model's measured constants), ``gpu_specs`` and ``crossover``.
 """
 
@@ -41,10 +41,10 @@ import torch
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.envs import LIBERO_MINI, interface
 from tsmask_lite.experiments.scales import SCALE_NAMES, random_observation, run_scales
-from tsmask_lite.experiments.timing import host_reference_work, interleaved_median_ms, median_ms
 from tsmask_lite.pipeline.evaluate import trained_tasks
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.utils.atomic import require_writable, write_json_atomic
+from tsmask_lite.utils.timing import host_reference_work, interleaved_median_ms, median_ms
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
 
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--scales", nargs="+", choices=SCALE_NAMES, default=[],
                         help="also time ReMask, autoregressive and regression decoding at these model sizes "
-                             "(experiments/scales.py) and fit the cost model (experiments/cost_model.py)")
+                             "(experiments/scales.py) and fit the cost model (utils/cost_model.py)")
     parser.add_argument("--scale-batches", nargs="+", type=int, default=[1, 10])
     parser.add_argument("--scale-repeats", type=int, default=5)
     args = parser.parse_args(argv)

@@ -34,10 +34,10 @@ from torch import nn
 
 from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
-from tsmask_lite.experiments.cost_model import GPU_SPECS, HostConstants, gpu_constants, measure_host, profile
-from tsmask_lite.experiments.timing import interleaved_median_ms
 from tsmask_lite.hf_backbone import HFCausalLMBackbone, encoder_options
 from tsmask_lite.model import TSMaskModel
+from tsmask_lite.utils.cost_model import GPU_SPECS, HostConstants, gpu_constants, measure_host, profile
+from tsmask_lite.utils.timing import interleaved_median_ms
 from tsmask_lite.vlm import VLMConfig
 
 QWEN_VOCAB = 151_936
@@ -143,14 +143,15 @@ def bench_scale(name: str, course: TSMaskModel, num_iters: int, batches: tuple[i
     gpus = {gpu: gpu_constants(gpu, hosts[threads[0]]) for gpu in GPU_SPECS}
     for batch in batches:
         obs = random_observation(model.backbone.config, batch)
-        profiles = {key: profile(lambda fn=fn: fn(obs), modules) for key, fn in fns.items()}
+        profiles = {key: profile(lambda fn=fn, obs=obs: fn(obs), modules) for key, fn in fns.items()}
         for gpu, constants in gpus.items():
             predicted = {key: 1e3 * p.predict_s(constants) for key, p in profiles.items()}
             row["gpu_predicted"].setdefault(gpu, []).append(
                 {"batch": batch, **predicted, "ar_vs_remask": predicted["ar_ms"] / predicted["remask_ms"]})
         for n in threads:
+            calls = {key: lambda fn=fn, obs=obs: fn(obs) for key, fn in fns.items()}
             with torch.inference_mode():
-                timed = interleaved_median_ms({key: lambda fn=fn: fn(obs) for key, fn in fns.items()}, repeats, 1, n)
+                timed = interleaved_median_ms(calls, repeats, 1, n)
             point = {"batch": batch, "threads": n, **{key: stats["median"] for key, stats in timed.items()},
                      "profile": {key: p.summary() for key, p in profiles.items()},
                      "predicted_ms": {key: 1e3 * p.predict_s(hosts[n]) for key, p in profiles.items()}}

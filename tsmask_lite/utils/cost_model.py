@@ -38,7 +38,7 @@ from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
 
-from tsmask_lite.experiments.timing import median_ms
+from tsmask_lite.utils.timing import median_ms
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,221 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,text//py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 09 · Where parallel decoding wins: from course scale to paper scale
+#
+# ReMask decodes a chunk in I = 8 passes over all T x D = 32 tokens; an autoregressive head needs 32 passes of one
+# token each. The paper's speed argument is that a pass over 32 tokens costs about what a pass over one costs. On
+# the course's 607k-parameter model on a CPU, ReMask is only about 2x faster. This notebook shows why, and when
+# the paper's regime holds, with a cost model whose constants you measure on your own machine.
+#
+# **You will learn**
+# 1. what one pass costs: arithmetic, weight reads, and the overhead of every operation and module call;
+# 2. how to measure the cost model's constants with micro-benchmarks;
+# 3. why the course's passes are all overhead, counting their operations;
+# 4. how ReMask and autoregressive decoding compare from the course's size to the paper's Qwen2.5-0.5B shape,
+#    measured and predicted;
+# 5. what the model predicts for a GPU, where the paper's argument is made.
+#
+# **Time:** about 20 s (fast mode takes fewer micro-benchmark repeats; the seven-minute scale bench is read from
+# `data/results/bench/scales.json`). **Needs:** notebook 04 (ReMask) and 07 (the heads).
+#
+# **In the paper:** "Training and Inference": ReMask refines all tokens in parallel over I iterations.
+# The code: `tsmask_lite/utils/cost_model.py`, `tsmask_lite/experiments/scales.py`,
+# `python -m tsmask_lite.bench --scales ...`.
+
+# %%
+import json
+from pathlib import Path
+
+from tsmask_lite.utils.runtime import fast_mode, seed_everything
+
+FAST = fast_mode()                      # TSMASK_FAST=1: fewer micro-benchmark repeats
+seed_everything(0)
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+from tsmask_lite.course.exercises import check_product_ms
+from tsmask_lite.course.viz import CYCLE
+from tsmask_lite.experiments.scales import decoders, random_observation
+from tsmask_lite.pipeline.policy import TSMaskPolicy
+from tsmask_lite.utils.cost_model import GPU_SPECS, gpu_constants, measure_host, profile
+from tsmask_lite.utils.timing import interleaved_median_ms
+
+SHIPPED = Path("../data/checkpoints/policy/tsmask_policy.safetensors")
+SCALES = Path("../data/results/bench/scales.json")
+print(f"fast mode: {FAST}, torch threads: {torch.get_num_threads()}")
+
+# %% [markdown]
+# ## Step 1 · What a pass costs
+#
+# Every aten operation of a pass does some work and pays a fixed price for being an operation at all (dispatch,
+# allocation); every `nn.Module` call adds Python of its own. A matrix product's work is the slower of its
+# arithmetic, $F$ FLOPs at rate $P$, and reading its $W$ bytes of weights at bandwidth $B$; element-wise work costs
+# per element written, $E\,c_\text{elem}$:
+#
+# $$ t_\text{pass} = \sum_{\text{products}} \max\!\Big(\frac{F_o}{P(m_o)}, \frac{W_o}{B}\Big)
+#    + \sum_{\text{others}} E_o\,c_\text{elem} + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
+#
+# A product with few rows $m$ (a pass over 32 tokens has 32) runs below the peak rate, so $P$ depends on $m$.
+# A one-token pass reads every weight to do 2 FLOPs per weight: bandwidth-bound. A 32-token pass does 64 per weight
+# for the same reads. `measure_host` measures the constants on this machine.
+
+# %%
+host = measure_host(threads=1, repeats=5 if FAST else 20)
+rows = np.array([m for m, _ in host.flop_rate])
+rates = np.array([r for _, r in host.flop_rate]) / 1e9
+print(f"bandwidth {host.bandwidth / 1e9:.1f} GB/s, conv {host.conv_rate / 1e9:.1f} GFLOP/s, "
+      f"{host.element_s * 1e9:.2f} ns per element, {host.op_overhead_s * 1e6:.1f} us per operation, "
+      f"{host.module_overhead_s * 1e6:.1f} us per module call")
+fig, ax = plt.subplots(figsize=(5, 3))
+ax.semilogx(rows, rates, "o-", color=CYCLE[0])
+ax.set(xlabel="rows m of an m x 1024 by 1024 x 1024 product", ylabel="GFLOP/s, one thread",
+       title="P(m): few rows run far below the peak")
+plt.show()
+assert rates[-1] > rates[0] and host.bandwidth > 1e9 and host.op_overhead_s > 0
+
+# %% [markdown]
+# ## Step 2 · The course's passes are all overhead
+#
+# `profile` runs a callable once under a `TorchDispatchMode` and counts every operation, its FLOPs, the weight
+# bytes it reads and the module calls. Here: one chunk of the shipped policy, decoded three ways.
+
+# %%
+policy, _ = TSMaskPolicy.load(SHIPPED)
+fns, modules = decoders(policy.model, policy.num_iters)
+obs = random_observation(policy.model.backbone.config)
+counts = {name: profile(lambda fn=fn: fn(obs), modules) for name, fn in fns.items()}
+with torch.inference_mode():
+    timed = interleaved_median_ms({n: lambda fn=fn: fn(obs) for n, fn in fns.items()}, 5 if FAST else 20, 2, 1)
+print(f"{'decoder':14s} {'ops':>6s} {'modules':>8s} {'MFLOP':>7s} {'measured ms':>12s} {'predicted ms':>13s} "
+      f"{'overhead share':>15s}")
+for name, p in counts.items():
+    overhead = p.ops * host.op_overhead_s + p.module_calls * host.module_overhead_s
+    print(f"{name:14s} {p.ops:6d} {p.module_calls:8d} {p.flops / 1e6:7.1f} {timed[name]['median']:12.2f} "
+          f"{1e3 * p.predict_s(host):13.2f} {overhead / p.predict_s(host):15.0%}")
+assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token passes against 8 full ones
+
+# %% [markdown]
+# At width 64 a pass's arithmetic takes microseconds; its hundreds of operations take milliseconds. So ReMask's
+# 8 passes over 32 tokens cost about as much as 8 one-token passes. The autoregressive head's 32 passes then cost
+# about 2 times ReMask's 8, not 4: the ratio follows the operation counts.
+#
+# ## Step 3 · From the course's size to the paper's
+#
+# `python -m tsmask_lite.bench --scales course qwen-6x256 qwen-12x512 qwen2.5-0.5b` times the three decoders at four
+# sizes: the course model, two Qwen2-shaped backbones and the paper's Qwen2.5-0.5B shape (24 layers, width 896),
+# each with a layer-aligned expert of half the backbone's width (random weights: latency does not depend on them),
+# at batch 1 and 10, on one thread and on all. Each point sits beside the cost model's prediction.
+
+# %%
+bench = json.loads(SCALES.read_text())
+print(f"{'scale':14s} {'params':>8s} {'batch':>5s} {'threads':>7s} {'ReMask ms':>10s} {'AR ms':>9s} "
+      f"{'AR / ReMask':>11s} {'worst prediction error':>23s}")
+for row in bench["scales"]:
+    for p in row["points"]:
+        worst = max(p["prediction_error"].values(), key=abs)
+        print(f"{row['name']:14s} {row['params'] / 1e6:7.1f}M {p['batch']:5d} {p['threads']:7d} {p['remask_ms']:10.1f} "
+              f"{p['ar_ms']:9.1f} {p['ar_vs_remask']:11.2f} {worst:+23.0%}")
+errors = [e for row in bench["scales"] for p in row["points"] for e in p["prediction_error"].values()]
+print(f"prediction within 30% at {sum(abs(e) <= 0.3 for e in errors)} of {len(errors)} points")
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+for k, key in enumerate(("remask_ms", "ar_ms", "regression_ms")):
+    pts = [(p["predicted_ms"][key], p[key]) for row in bench["scales"] for p in row["points"]]
+    axes[0].loglog(*zip(*pts), "o", color=CYCLE[k], label=key.replace("_ms", ""))
+lims = np.array([1, 2e4])
+axes[0].loglog(lims, lims, "k-", lw=0.8)
+axes[0].fill_between(lims, lims / 1.3, lims * 1.3, color="0.9")
+axes[0].set(xlabel="predicted ms", ylabel="measured ms", title="cost model against the bench (grey: 30%)")
+axes[0].legend()
+params = [row["params_non_embedding"] for row in bench["scales"]]
+cpu = [next(p["ar_vs_remask"] for p in row["points"] if p["batch"] == 1 and p["threads"] == 1) for row in bench["scales"]]
+axes[1].semilogx(params, cpu, "o-", color=CYCLE[0], label="this CPU, measured")
+for k, gpu in enumerate(GPU_SPECS):
+    pred = [next(p["ar_vs_remask"] for p in row["gpu_predicted"][gpu] if p["batch"] == 1) for row in bench["scales"]]
+    axes[1].semilogx(params, pred, "s^"[k] + "--", color=CYCLE[1 + k], label=f"{gpu}, predicted")
+axes[1].axhline(3, color="0.5", lw=0.8)
+axes[1].set(xlabel="parameters (embeddings excluded)", ylabel="AR time / ReMask time", ylim=(0, 4),
+            title="batch 1 (grey: the 3x line)")
+axes[1].legend()
+plt.tight_layout()
+plt.show()
+assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5b"
+
+# %% [markdown]
+# On this CPU ReMask's advantage *shrinks* as the model grows: 2x at the course's size, about 1.3x at the paper's
+# shape, and at batch 10 the autoregressive head is faster. The reason is the machine's balance. Its peak rate is
+# about 4 FLOPs per byte of bandwidth (Step 1). A 32-token pass does 16 FLOPs per byte of weights (2 per weight per
+# token, 4 bytes per weight). So here the 32-token pass is bound by arithmetic and costs several one-token passes.
+# Eight of them cost about what 32 one-token passes cost.
+
+# %% [markdown]
+# ## Step 4 · What the GPU regime looks like
+#
+# A GPU does about 20 FLOPs per byte in float32, so a 32-token pass stays bound by its weight reads: that is the
+# paper's regime. `GPU_SPECS` holds an H100's data-sheet numbers; they are not measured here, and no GPU was used to
+# make this notebook. Two ways of driving it are priced. Eager PyTorch: an assumed 6 us per operation, plus this
+# machine's Python around every module. A replayed CUDA graph: an assumed 1 us per kernel and no Python. Here are
+# the course's profiles from Step 2, priced both ways:
+
+# %%
+gpus = {name: gpu_constants(name, host) for name in GPU_SPECS}
+for name, p in counts.items():
+    priced = "   ".join(f"{g}: {1e3 * p.predict_s(c):6.2f} ms" for g, c in gpus.items())
+    print(f"course {name:14s} this CPU: {1e3 * p.predict_s(host):6.2f} ms   {priced}")
+print(json.dumps(bench["crossover"], indent=1))
+assert all(p.predict_s(c) > 0 for p in counts.values() for c in gpus.values())
+
+# %% [markdown]
+# On the GPU the weight reads stop deciding. At the paper's shape an expert pass reads 0.4 GB in about 0.12 ms,
+# but it runs about 870 operations. Even at 1 us each, they cost more than the reads. So the predicted ratio stays
+# near the ratio of operation counts, about 3x, whether eager or graphed (`crossover` above). To get the 4x that
+# 8 passes against 32 allow, a pass must cost less than its weight reads: fused kernels, not only a bigger model.
+#
+# ## Exercise · One product's time
+#
+# Write `product_ms(flops, weight_bytes, rows, host)`: the cost model's time in milliseconds of one matrix product,
+# the slower of its arithmetic at `host.rate(rows)` FLOP/s and its weight reads at `host.bandwidth` bytes/s. The
+# checker compares it with `PassProfile.predict_s` on five products at the paper backbone's width.
+
+# %%
+# EXERCISE: product_ms
+def product_ms(flops, weight_bytes, rows, host):
+    # YOUR CODE HERE: max of arithmetic time and weight-read time, in ms
+    raise NotImplementedError
+
+
+# %%
+result = check_product_ms(product_ms)
+print(result)
+assert result.status in ("correct", "not attempted yet"), result.message
+
+# %% [markdown]
+# ## Summary
+#
+# - A pass costs its arithmetic or its weight reads, whichever is slower, plus a fixed price per operation and per
+#   module call; micro-benchmarks measure the constants on your machine.
+# - At the course's size the fixed prices are nearly all of it, so ReMask's advantage over autoregressive decoding
+#   is the ratio of operation counts, about 2x.
+# - On a CPU the advantage shrinks with size: a 32-token pass is bound by arithmetic, so it costs several
+#   one-token passes.
+# - On a GPU a 32-token pass costs what one token costs. The model predicts about 3x, held there by the number of
+#   operations per pass. The paper's argument needs passes that cost no more than their weight reads.
+#
+# **Next:** RESULTS.md ("Decoding at scale") holds the bench's numbers with its command.
