@@ -3,12 +3,14 @@
 import hashlib
 import json
 
+import pytest
 import torch
 
 from helpers import tiny_batch, tiny_model
 from test_policy_and_train import tiny_config
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.experiments.bench import main
+from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.pipeline.train import train
 
 
@@ -53,6 +55,16 @@ def test_cached_cross_attention_equals_multihead_attention_with_padding():
         torch.testing.assert_close(layer._cached_cross(h, out.hidden_states[-1] * 0, out.padding, cache), reference)
 
 
+def test_autoregressive_sampling_follows_the_temperature():
+    out, ar, _ = backbone_and_heads()
+    cold = ar.decode(out, greedy=False, generator=torch.Generator().manual_seed(0), temperature=1e-4)
+    assert torch.equal(cold, ar.decode(out))                     # near zero temperature: the greedy tokens
+    hot = [ar.decode(out, greedy=False, generator=torch.Generator().manual_seed(s), temperature=100.0) for s in range(3)]
+    assert not all(torch.equal(hot[0], h) for h in hot[1:])       # a flat distribution: the draws differ
+    with pytest.raises(ValueError, match="temperature"):
+        ar.decode(out, greedy=False, temperature=0.0)
+
+
 def test_regression_head_range_and_masked_l1():
     out, _, regression = backbone_and_heads()
     actions = regression(out)
@@ -62,6 +74,42 @@ def test_regression_head_range_and_masked_l1():
     valid = torch.tensor([[True, True, False]] * 3)            # ...which is padding
     assert regression.loss(out, target, valid).item() == 0
     assert regression.loss(out, target).item() > 0
+
+
+def test_a_binary_dimension_is_executed_by_its_sign_and_trained_by_cross_entropy():
+    out, _, _ = backbone_and_heads()
+    torch.manual_seed(0)
+    head = RegressionHead(3, 2, 32, binary_dims=(1,))
+    actions = head(out)
+    raw = head.outputs(out)
+    assert set(actions[..., 1].unique().tolist()) <= {-1.0, 1.0}
+    assert torch.equal(actions[..., 1] > 0, raw[..., 1] > 0)
+    torch.testing.assert_close(actions[..., 0], torch.tanh(raw[..., 0]))
+    target = actions.detach().clone()
+    target[..., 1] = torch.where(raw[..., 1] > 0, 0.7, -0.7).detach()      # the same on/off commands
+    agree = head.loss(out, target).item()
+    target[..., 1] = -target[..., 1]                                            # every command the other way
+    assert head.loss(out, target).item() > agree
+    expected = torch.nn.functional.binary_cross_entropy_with_logits(raw[..., 1], (target[..., 1] > 0).float())
+    torch.testing.assert_close(head.loss(out, target), expected)             # no L1 error left: the BCE alone
+    with pytest.raises(ValueError, match="binary_dims"):
+        RegressionHead(3, 2, 32, binary_dims=(2,))
+
+
+def test_binary_dims_train_a_regression_baseline_only(tmp_path):
+    from tsmask_lite.pipeline.config import parse_dims
+
+    assert parse_dims("3") == (3,) and parse_dims("") == () and parse_dims("1, 3") == (1, 3)
+    with pytest.raises(ValueError, match="comma-separated"):
+        parse_dims("suction")
+    with pytest.raises(ValueError, match="regression head"):
+        tiny_config(tmp_path, steps=1).override(binary_dims="1").validate()
+    config = tiny_config(tmp_path / "run", steps=1, checkpoint_every=1).override(
+        head="regression", binary_dims="3", aux_weight=0.0, aq_summary=False)       # the sample's suction
+    policy = train(config, progress=False)
+    assert policy.model.config.binary_dims == (3,)
+    reloaded, _ = TSMaskPolicy.load(tmp_path / "run" / "policy.safetensors")
+    assert reloaded.model.config.binary_dims == (3,)
 
 
 def test_bench_command_writes_the_headline_keys(tmp_path):

@@ -117,3 +117,15 @@ def test_each_toy_checkpoint_was_made_by_its_config(variant, monkeypatch):
         {k: section[k] for k in ("variant", "steps", "batch_size", "lr", "seed")}
     built = seen["model"].state_dict()
     assert {k: tuple(v.shape) for k, v in built.items()} == {k: tuple(v.shape) for k, v in shipped_state.items()}
+
+
+@pytest.mark.parametrize("head", ["regression", "autoregressive"])
+def test_the_baseline_recipes_are_the_shipped_recipe_with_another_head(head):
+    shipped = train_config_from_file(POLICY_RECIPE).flat()
+    baseline = train_config_from_file(CONFIGS / f"heads_{head}.json")
+    baseline.validate()
+    differs = {k for k, v in baseline.flat().items() if shipped[k] != v}
+    head_fields = {"head", "out", "aq_summary", "aux_weight", "binary_dims"}
+    decoding = {"temperature", "greedy"}                    # each family's own decoding, chosen on validation
+    assert differs <= head_fields | decoding, sorted(differs - head_fields - decoding)
+    assert baseline.model.head == head and (baseline.model.binary_dims == "3") == (head == "regression")

@@ -5,7 +5,10 @@
   layer. Decoding reuses a key-value cache (its own tokens' keys and values, and the VLM memory's projected
   once per chunk), so each of the T * D passes processes one new token.
 * ``RegressionHead``: one pass from the Action Queries to T x D continuous actions, trained with an
-  L1 loss (the VLA-Adapter / OpenVLA-OFT style).
+  L1 loss (the VLA-Adapter / OpenVLA-OFT style). ``binary_dims`` (LIBERO-mini's suction, dimension 3)
+  are treated as the on/off commands they are, as the continuous-action VLAs treat the gripper: a
+  logit per step trained with binary cross-entropy on "the command is on" (> 0), executed as +1 or
+  -1 by its sign.
 
 Both take a ``BackboneOutput`` (the VLM runs once per chunk) and return normalised actions in
 [-1, 1] (``AutoregressiveHead`` via the tokenizer's bin centres).
@@ -111,9 +114,12 @@ class AutoregressiveHead(nn.Module):
         return self.head(x).view(b, self.T, self.D, self.num_bins)
 
     @torch.inference_mode()
-    def decode(self, backbone: BackboneOutput, greedy: bool = True,
-               generator: torch.Generator | None = None) -> torch.Tensor:
-        """Token grids (B, T, D), one token per pass with a key-value cache (T * D passes)."""
+    def decode(self, backbone: BackboneOutput, greedy: bool = True, generator: torch.Generator | None = None,
+               temperature: float = 1.0) -> torch.Tensor:
+        """Token grids (B, T, D), one token per pass with a key-value cache (T * D passes); sampled ones
+        from softmax(logits / ``temperature``)."""
+        if not temperature > 0:
+            raise ValueError(f"temperature must be positive, got {temperature}")
         memory = self.memory_proj(backbone.hidden_states[-1])
         b = memory.shape[0]
         caches = [{} for _ in self.layers]
@@ -124,27 +130,49 @@ class AutoregressiveHead(nn.Module):
             for layer, cache in zip(self.layers, caches):
                 x = layer(x, memory, backbone.padding, cache)
             logits = self.head(x[:, -1])
-            token = (logits.argmax(-1) if greedy else torch.multinomial(logits.softmax(-1), 1, generator=generator).squeeze(-1))[:, None]
+            token = (logits.argmax(-1) if greedy else
+                     torch.multinomial((logits / temperature).softmax(-1), 1, generator=generator).squeeze(-1))[:, None]
             out.append(token)
         return torch.cat(out, 1).view(b, self.T, self.D)
 
 
 class RegressionHead(nn.Module):
-    """Action Queries of the last VLM layer -> T x D actions in [-1, 1], in one pass (L1 loss)."""
+    """Action Queries of the last VLM layer -> T x D actions in [-1, 1], in one pass (L1 loss; binary
+    cross-entropy on the ``binary_dims``)."""
 
-    def __init__(self, T: int, D: int, width: int, hidden: int = 256) -> None:
+    def __init__(self, T: int, D: int, width: int, hidden: int = 256, binary_dims: tuple[int, ...] = ()) -> None:
         super().__init__()
+        if any(not 0 <= d < D for d in binary_dims) or len(set(binary_dims)) != len(binary_dims):
+            raise ValueError(f"binary_dims must be distinct action dimensions in [0, {D}), got {list(binary_dims)}")
         self.T, self.D = T, D
         self.mlp = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, T * D))
+        binary = torch.zeros(D, dtype=torch.bool)
+        binary[list(binary_dims)] = True
+        self.register_buffer("binary", binary, persistent=False)
+
+    def outputs(self, backbone: BackboneOutput) -> torch.Tensor:
+        """The raw outputs (B, T, D): pre-tanh values, and logits on the binary dimensions."""
+        aq = backbone.hidden_states[-1][:, backbone.aq_index].mean(1)
+        return self.mlp(aq).view(-1, self.T, self.D)
 
     def forward(self, backbone: BackboneOutput) -> torch.Tensor:
-        """Normalised actions (B, T, D)."""
-        aq = backbone.hidden_states[-1][:, backbone.aq_index].mean(1)
-        return torch.tanh(self.mlp(aq)).view(-1, self.T, self.D)
+        """Normalised actions (B, T, D); a binary dimension is +1 where its logit is positive, else -1."""
+        raw = self.outputs(backbone)
+        return torch.where(self.binary, torch.where(raw > 0, 1.0, -1.0), torch.tanh(raw))
 
     def loss(self, backbone: BackboneOutput, actions: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
-        """Mean L1 error over valid steps."""
-        return masked_l1(self(backbone), actions, valid)
+        """Mean L1 error over valid steps of the continuous dimensions, plus the mean binary cross-entropy
+        of the binary ones against "the command is on" (normalised action > 0)."""
+        raw = self.outputs(backbone)
+        continuous = ~self.binary
+        loss = (masked_l1(torch.tanh(raw[..., continuous]), actions[..., continuous], valid) if continuous.any()
+                else raw.new_zeros(()))
+        if self.binary.any():
+            bce = nn.functional.binary_cross_entropy_with_logits(
+                raw[..., self.binary], (actions[..., self.binary] > 0).float(), reduction="none").mean(-1)
+            keep = torch.ones_like(bce) if valid is None else valid.float()
+            loss = loss + (bce * keep).sum() / keep.sum().clamp(min=1)
+        return loss
 
 
 @dataclass
@@ -158,10 +186,14 @@ class HeadConfig:
     num_layers: int = 3            # decoder layers of the autoregressive head
     num_heads: int = 4
     num_bins: int = 256
+    binary_dims: tuple[int, ...] = ()   # regression: on/off command dimensions (binary cross-entropy)
 
     def __post_init__(self) -> None:
         if self.kind not in HEADS:
             raise ValueError(f"unknown baseline head {self.kind!r}; valid heads: {', '.join(HEADS)}")
+        self.binary_dims = tuple(self.binary_dims)
+        if self.binary_dims and self.kind != "regression":
+            raise ValueError(f"binary_dims belong to the regression head, not the {self.kind} head")
 
     def to_dict(self) -> dict:
         """Plain dict."""
@@ -178,7 +210,7 @@ class BaselineModel(nn.Module):
             self.head = AutoregressiveHead(config.T, config.D, backbone.width, config.num_layers, config.num_heads,
                                            config.num_bins)
         else:
-            self.head = RegressionHead(config.T, config.D, backbone.width)
+            self.head = RegressionHead(config.T, config.D, backbone.width, binary_dims=config.binary_dims)
         self.tokenizer = UniformActionTokenizer(config.num_bins)
 
     def header(self) -> dict:
@@ -207,15 +239,16 @@ class BaselineModel(nn.Module):
 
     @torch.inference_mode()
     def decode(self, batch: dict[str, torch.Tensor], greedy: bool = True,
-               generator: torch.Generator | None = None, return_history: bool = False,
+               generator: torch.Generator | None = None, return_history: bool = False, temperature: float = 1.0,
                **remask_settings) -> torch.Tensor:
-        """A token grid (B, T, D) per sample; the backbone runs once. ReMask's settings (``num_iters``,
-        ``cached``, ``temperature``) do not apply to these heads and are ignored."""
+        """A token grid (B, T, D) per sample; the backbone runs once. The autoregressive head samples at
+        ``temperature`` unless ``greedy``; ReMask's other settings (``num_iters``, ``cached``) do not
+        apply to these heads and are ignored."""
         if return_history:
             raise ValueError(f"the {self.config.kind} head has no ReMask iterations to return a history of")
         states = self.backbone(batch)
         if self.config.kind == "autoregressive":
-            return self.head.decode(states, greedy=greedy, generator=generator)
+            return self.head.decode(states, greedy=greedy, generator=generator, temperature=temperature)
         return self.tokenizer.encode(self.head(states))
 
     def loss(self, batch: dict[str, torch.Tensor], targets: torch.Tensor, actions: torch.Tensor,

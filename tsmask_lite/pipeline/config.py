@@ -80,6 +80,7 @@ class ModelConfig:
     conv_norm: bool = _default_of(VLMConfig, "conv_norm")
     layer_aligned: bool = _default_of(ExpertConfig, "layer_aligned")
     aq_summary: bool = True           # course-scale: every action token gets a read-out of the AQ stream
+    binary_dims: str = ""             # regression head: on/off command dimensions, "3" (LIBERO-mini's suction)
     backbone: str = "lite"            # "lite" (trained from scratch) or "hf:PATH", a Hugging Face causal LM
     lm_trainable_layers: int = 0      # with "hf:...": the LM's last layers trained (0: the LM stays frozen)
 
@@ -183,6 +184,8 @@ class TrainConfig:
         if self.model.head not in HEADS:
             raise ValueError(f"head must be one of {', '.join(HEADS)}, got {self.model.head!r}")
         parse_task_weights(self.data.task_weights)
+        if parse_dims(self.model.binary_dims) and self.model.head != "regression":
+            raise ValueError(f"binary_dims belong to the regression head, not the {self.model.head} head")
         if self.model.head != "tsmask" and (self.loss.aux_weight > 0 or self.model.aq_summary):
             raise ValueError(f"aux_weight and aq_summary belong to the TS-Mask expert, not the {self.model.head} head")
 
@@ -225,6 +228,14 @@ class TrainConfig:
             kinds = {f.name: f.type for f in dataclasses.fields(GROUPS[name])}
             groups[name] = {k: _plain(kinds[k], v) for k, v in group.items()}
         return cls(**top, **{name: GROUPS[name](**groups[name]) for name in GROUPS})
+
+
+def parse_dims(text: str) -> tuple[int, ...]:
+    """``"3"`` or ``"2,3"`` as action dimensions; anything but comma-separated integers is an error naming it."""
+    parts = [part.strip() for part in text.split(",") if part.strip()]
+    if not all(part.isdigit() for part in parts):
+        raise ValueError(f"binary_dims must be comma-separated action dimensions such as '3', got {text!r}")
+    return tuple(int(part) for part in parts)
 
 
 def parse_task_weights(text: str) -> dict[str, float]:

@@ -47,7 +47,14 @@ from tsmask_lite.baselines import BaselineModel, HeadConfig
 from tsmask_lite.hf_backbone import HFCausalLMBackbone, encoder_options
 from tsmask_lite.instruction import InstructionTable
 from tsmask_lite.model import TSMaskModel
-from tsmask_lite.pipeline.config import GROUPS, TrainConfig, leaf_owners, parse_task_weights, train_config_from_file
+from tsmask_lite.pipeline.config import (
+    GROUPS,
+    TrainConfig,
+    leaf_owners,
+    parse_dims,
+    parse_task_weights,
+    train_config_from_file,
+)
 from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.pipeline.policy import TSMaskPolicy, build_model
 from tsmask_lite.pipeline.weight_average import WeightAverage
@@ -141,7 +148,8 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
                               num_aq=m.num_action_queries + (1 if proprio_dim else 0))
         model = build_model(vlm, expert)
     else:
-        model = BaselineModel(LiteVLM(vlm), HeadConfig(m.head, m.T, D, m.width, m.num_layers, m.num_heads))
+        model = BaselineModel(LiteVLM(vlm), HeadConfig(m.head, m.T, D, m.width, m.num_layers, m.num_heads,
+                                                       binary_dims=parse_dims(m.binary_dims)))
     return TSMaskPolicy(model, dataset.normalizer, dataset.words, **dataclasses.asdict(config.decoding))
 
 
