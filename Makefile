@@ -38,7 +38,7 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install $(TORCH_PIP_ARGS) torch==$(TORCH_VERSION)
-	$(BIN)/python -m pip install -e '.[course,dev,hf,book]'
+	$(BIN)/python -m pip install -e '.[course,dev,hf,book,onnx]'
 	touch $@
 
 # JupyterLab on notebooks/, through a launcher that works as root (containers, WSL), without a

@@ -331,7 +331,9 @@ def check_closed_loop(where, arguments, rows):
 BENCH_COLUMNS = {"remask (ms)": "remask_ms", "naive remask (ms)": "naive_remask_ms", "autoregressive (ms)": "ar_ms",
                  "regression (ms)": "regression_ms", "remask vs ar": "remask_vs_ar_speedup",
                  "cached vs naive": "cached_vs_naive_speedup", "real-time factor": "realtime_factor",
-                 "host reference (ms)": "host_reference_ms", "execute": "execute"}
+                 "host reference (ms)": "host_reference_ms", "execute": "execute",
+                 "remask on onnx runtime (ms)": "remask_onnx_ms", "onnx vs eager": "onnx_vs_eager_speedup",
+                 "real-time factor on onnx runtime": "realtime_factor_onnx"}
 
 
 def check_bench(where, arguments, rows):

@@ -27,7 +27,8 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 def _pyproject_requirements() -> dict[str, Requirement]:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     reqs = list(project["dependencies"])
-    for extra in ("course", "dev", "hf", "book"):
+    extras = re.search(r"install -e '\.\[([^\]]+)\]'", (ROOT / "Makefile").read_text()).group(1)
+    for extra in extras.split(","):                          # the extras `make setup` installs
         reqs += project["optional-dependencies"][extra]
     return {Requirement(r).name.lower(): Requirement(r) for r in reqs}
 

@@ -300,7 +300,7 @@ class LiteVLM(nn.Module):
                     raise ValueError(f"camera {name!r} has batch {images[-1].shape[0]}, the instruction {b}")
             # the encoder is shared by the cameras: one call on all of them (fewer, larger operations)
             tokens = self.image_encoder(torch.cat(images), sentence.repeat(len(images), 1))
-            for k, camera_tokens in enumerate(tokens.split(b)):
+            for k, camera_tokens in enumerate(tokens.unflatten(0, (len(images), -1))):     # per camera
                 parts.append(camera_tokens + self.camera_embedding[k])
                 padding.append(torch.zeros(b, cfg.image_grid ** 2, dtype=torch.bool, device=ids.device))
         parts.append(words)

@@ -10,6 +10,9 @@ and on all threads; also ReMask time against I, training steps per second of the
 the process's peak memory, and ``realtime_factor``: compute time per second of robot time when
 ``execute`` of the T actions run per chunk at the control rate of the suite the checkpoint was
 trained on (``envs.interface``: 20 Hz on LIBERO-mini, 25 Hz on the ``dmc`` tasks; rendering not counted).
+With ``onnxruntime`` installed (the ``onnx`` extra), ``remask_onnx_ms`` times the same ReMask decoding
+through ONNX Runtime in the same rounds (``pipeline/onnx_decoding.py``: the same tokens), with
+``onnx_vs_eager_speedup`` and ``realtime_factor_onnx``.
 ``host_reference_ms`` times a fixed workload that does not depend on this code
 (``timing.host_reference_work``) in the same rounds: machine speed varies, so two runs compare only
 where it is about the same; within one run, compare the ratios.
@@ -42,11 +45,21 @@ from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.envs import LIBERO_MINI, interface
 from tsmask_lite.experiments.scales import SCALE_NAMES, random_observation, run_scales
 from tsmask_lite.pipeline.evaluate import trained_tasks
+from tsmask_lite.pipeline.onnx_decoding import OnnxReMask
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 from tsmask_lite.utils.timing import host_reference_work, interleaved_median_ms, median_ms
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
+
+
+def _onnx_decoders(model, threads: tuple[int, ...]) -> dict:
+    """ONNX Runtime decoders per thread count, or {} where onnxruntime is not installed or the model is
+    not the TS-Mask expert on the lite VLM."""
+    try:
+        return {n: OnnxReMask(model, threads=n) for n in threads}
+    except (ImportError, ValueError):
+        return {}
 
 
 def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = (1, 2, 4, 8, 16),
@@ -78,10 +91,14 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     all_threads = torch.get_num_threads()
     result: dict = {"T": cfg.T, "D": cfg.D, "num_iters": I, "execute": policy.execute, "repeats": repeats,
                     "threads_all": all_threads}
+    onnx = _onnx_decoders(model, (1, all_threads))
     for label, threads in (("1_thread", 1), ("all_threads", all_threads)):
-        timed = interleaved_median_ms({"remask_ms": remask, "naive_remask_ms": lambda: remask(cached=False),
-                                       "ar_ms": autoregressive, "regression_ms": regress,
-                                       "host_reference_ms": host_reference_work}, repeats, 5, threads)
+        fns = {"remask_ms": remask, "naive_remask_ms": lambda: remask(cached=False), "ar_ms": autoregressive,
+               "regression_ms": regress, "host_reference_ms": host_reference_work}
+        if onnx:
+            fns["remask_onnx_ms"] = lambda d=onnx[threads]: d.decode(obs, I, policy.temperature, policy.greedy,
+                                                                       generator=noise)
+        timed = interleaved_median_ms(fns, repeats, 5, threads)
         result[label] = {name: stats["median"] for name, stats in timed.items()}
     one = result["1_thread"]
     result.update(one)                       # the headline keys: one thread, default I
@@ -89,6 +106,9 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     result["cached_vs_naive_speedup"] = one["naive_remask_ms"] / one["remask_ms"]
     robot_seconds = policy.execute * control_timestep
     result["realtime_factor"] = one["remask_ms"] / 1000 / robot_seconds
+    if onnx:
+        result["onnx_vs_eager_speedup"] = one["remask_ms"] / one["remask_onnx_ms"]
+        result["realtime_factor_onnx"] = one["remask_onnx_ms"] / 1000 / robot_seconds
     by_iters = interleaved_median_ms({str(i): lambda i=i: remask(num_iters=i) for i in iters}, max(10, repeats // 5), 2, 1)
     result["remask_ms_by_iters"] = {i: stats["median"] for i, stats in by_iters.items()}
     g = torch.Generator().manual_seed(0)

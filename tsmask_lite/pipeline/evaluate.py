@@ -26,7 +26,7 @@ from tsmask_lite.envs import DMC_SUITE, SUITES, interface, list_tasks, make, suc
 from tsmask_lite.envs.dmc import SUCCESS_REWARD, SUCCESS_STEPS, pinch_path
 from tsmask_lite.envs.tasks import MAX_STEP
 from tsmask_lite.pipeline.collect import episode_seed
-from tsmask_lite.pipeline.policy import ChunkController, TSMaskPolicy
+from tsmask_lite.pipeline.policy import RUNTIMES, ChunkController, TSMaskPolicy
 from tsmask_lite.utils.atomic import atomic_path, require_writable, save_npz_atomic, write_json_atomic
 from tsmask_lite.utils.runtime import configure_rendering
 
@@ -338,7 +338,7 @@ def evaluate(checkpoint: str | Path, tasks: Sequence[str], episodes_per_task: in
     record = rollouts is not None or videos is not None
     policy, _ = TSMaskPolicy.load(checkpoint, **(decoding or {}))       # a bad file fails here, before any worker
     settings = {"num_iters": policy.num_iters, "execute": policy.execute, "greedy": policy.greedy,
-                "temperature": policy.temperature}
+                "temperature": policy.temperature, "runtime": policy.runtime}
     threads = max(1, torch.get_num_threads() // workers)
     jobs = [(str(checkpoint), task, [evaluation_seed(seed, all_tasks.index(task), e) for e in range(episodes_per_task)],
              parallel, record, dict(decoding or {}), threads) for task in tasks]
@@ -402,6 +402,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="sample tokens (the paper's ReMask) or take the arg-max (default: the checkpoint's)")
     parser.add_argument("--temperature", type=float, default=None,
                         help="softmax temperature of sampled tokens (default: the checkpoint's)")
+    parser.add_argument("--runtime", choices=RUNTIMES, default=None,
+                        help="decode with torch (default) or ONNX Runtime (the same tokens, faster; the onnx extra)")
     args = parser.parse_args(argv)
     for flag in ("episodes_per_task", "parallel", "workers"):
         if getattr(args, flag) < 1:
@@ -411,7 +413,7 @@ def main(argv: list[str] | None = None) -> None:
     require_writable(parser, [args.json], [args.rollouts, args.videos])      # before the episodes run
     configure_rendering()
     decoding = {k: v for k, v in (("num_iters", args.num_iters), ("execute", args.execute),
-                                  ("temperature", args.temperature)) if v is not None}
+                                  ("temperature", args.temperature), ("runtime", args.runtime)) if v is not None}
     if args.decode is not None:
         decoding["greedy"] = args.decode == "greedy"
     try:

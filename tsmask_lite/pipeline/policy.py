@@ -28,6 +28,7 @@ from tsmask_lite.heads import action_model_from_header
 from tsmask_lite.hf_backbone import HFCausalLMBackbone
 from tsmask_lite.instruction import InstructionTable, WordTokenizer, instruction_tokenizer_from_dict
 from tsmask_lite.model import TSMaskModel
+from tsmask_lite.pipeline.onnx_decoding import OnnxReMask
 from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
 from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
 from tsmask_lite.utils.runtime import code_version
@@ -37,6 +38,9 @@ from tsmask_lite.vlm import LiteVLM, VLMConfig
 def build_model(vlm: VLMConfig, expert: ExpertConfig) -> TSMaskModel:
     """A TS-Mask model (lite VLM + action expert) from its two configs."""
     return TSMaskModel(LiteVLM(vlm), ActionExpert(expert))
+
+
+RUNTIMES = ("torch", "onnx")
 
 
 class TSMaskPolicy:
@@ -49,8 +53,13 @@ class TSMaskPolicy:
     """
 
     def __init__(self, model: nn.Module, normalizer: ActionNormalizer, words: WordTokenizer | InstructionTable,
-                 num_iters: int = 8, execute: int = 4, greedy: bool = False, temperature: float = 1.0) -> None:
+                 num_iters: int = 8, execute: int = 4, greedy: bool = False, temperature: float = 1.0,
+                 runtime: str = "torch") -> None:
+        """``runtime="onnx"`` decodes through ONNX Runtime (``onnx_decoding.py``: the same tokens, faster;
+        needs the ``onnx`` extra); it is how this process runs the model, not part of the checkpoint."""
         T, D = model.T, model.D
+        if runtime not in RUNTIMES:
+            raise ValueError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
         if normalizer.dim != D:
             raise ValueError(f"normaliser has {normalizer.dim} dimensions, the model predicts D = {D}")
         if not 1 <= execute <= T:
@@ -61,6 +70,8 @@ class TSMaskPolicy:
         self.normalizer, self.words = normalizer, words
         self.tokenizer = UniformActionTokenizer(model.num_bins)
         self.num_iters, self.execute, self.greedy, self.temperature = num_iters, execute, greedy, temperature
+        self.runtime = runtime
+        self.onnx = OnnxReMask(model) if runtime == "onnx" else None
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -106,6 +117,8 @@ class TSMaskPolicy:
         """ReMask-decode token grids (B, T, D) for an observation batch (and the history if asked);
         ``greedy`` overrides the policy's setting for this call."""
         greedy = self.greedy if greedy is None else greedy
+        if self.onnx is not None and cached and not return_history:
+            return self.onnx.decode(dict(batch), self.num_iters, self.temperature, greedy, generator=generator)
         return self.model.decode(dict(batch), num_iters=self.num_iters, cached=cached, greedy=greedy,
                                  temperature=self.temperature, generator=generator, return_history=return_history)
 

@@ -1,0 +1,62 @@
+"""ReMask through ONNX Runtime gives the eager path's tokens (greedy and sampled), and the policy runs on it."""
+
+import pytest
+import torch
+
+from helpers import tiny_batch, tiny_model
+from tsmask_lite.experiments.bench import SHIPPED
+from tsmask_lite.pipeline.policy import TSMaskPolicy
+
+pytest.importorskip("onnxruntime")
+from tsmask_lite.pipeline.onnx_decoding import OnnxReMask  # noqa: E402
+
+
+def uint8_batch(words, batch):
+    obs = tiny_batch(words, batch)
+    obs["front"] = (obs["front"] * 255).to(torch.uint8)
+    return obs
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_onnx_decoding_gives_the_eager_tokens(batch):
+    model, words = tiny_model()
+    model.eval()
+    obs = uint8_batch(words, batch)
+    assert obs["instruction_padding"].any()                       # padded instructions: the mask matters
+    onnx = OnnxReMask(model, threads=1)
+    with torch.inference_mode():
+        for greedy, temperature in ((True, 1.0), (False, 1.0), (False, 2.0)):
+            eager = model.decode(obs, num_iters=4, greedy=greedy, temperature=temperature,
+                                 generator=torch.Generator().manual_seed(7))
+            fast = onnx.decode(obs, 4, temperature, greedy, generator=torch.Generator().manual_seed(7))
+            assert torch.equal(eager, fast), (greedy, temperature)
+    assert set(onnx.sessions) == {batch}                           # one exported pair per batch size
+
+
+def test_the_shipped_policy_predicts_the_same_actions_on_onnx_runtime():
+    eager, _ = TSMaskPolicy.load(SHIPPED)
+    fast, _ = TSMaskPolicy.load(SHIPPED, runtime="onnx")
+    cfg = eager.model.backbone.config
+    g = torch.Generator().manual_seed(0)
+    obs = {cam: torch.randint(0, 256, (2, 3, cfg.image_size, cfg.image_size), generator=g, dtype=torch.uint8)
+           for cam in cfg.cameras}
+    obs["proprio"] = torch.rand(2, cfg.proprio_dim, generator=g)
+    obs["instruction_ids"], obs["instruction_padding"] = eager.words.encode(
+        ["put the red cube in the bin", "stack the blue cube on the red cube"])
+    a = eager.predict_tokens(obs, torch.Generator().manual_seed(1))
+    b = fast.predict_tokens(obs, torch.Generator().manual_seed(1))
+    assert torch.equal(a, b)
+    assert fast.predict_tokens(obs, return_history=True)[1]        # the history still comes from the eager path
+
+
+def test_onnx_decoding_refuses_what_it_cannot_run():
+    model, words = tiny_model()
+    onnx = OnnxReMask(model)
+    obs = tiny_batch(words, 2)
+    with pytest.raises(ValueError, match="uint8 camera images, 'front'"):
+        onnx.decode(obs)
+    del obs["proprio"]
+    with pytest.raises(KeyError, match="proprio"):
+        onnx.decode(obs)
+    with pytest.raises(ValueError, match="runtime must be one of"):
+        TSMaskPolicy.load(SHIPPED, runtime="tensorrt")
