@@ -321,3 +321,12 @@ def test_product_ms_checker():
     assert "max, not sum" in check_product_ms(summed).message
     assert "host.rate(rows)" in check_product_ms(peak_rate).message
     assert "milliseconds" in check_product_ms(seconds).message
+
+    def arithmetic_only(flops, weight_bytes, rows, host):
+        return 1000 * flops / host.rate(rows)
+
+    def as_tensor(flops, weight_bytes, rows, host):
+        return torch.tensor(solutions.product_ms(flops, weight_bytes, rows, host))
+
+    assert "max of both terms" in check_product_ms(arithmetic_only).message
+    assert "return a number" in check_product_ms(as_tensor).message

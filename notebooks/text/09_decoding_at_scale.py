@@ -29,7 +29,7 @@
 #    measured and predicted;
 # 5. what the model predicts for a GPU, where the paper's argument is made.
 #
-# **Time:** about 20 s (fast mode takes fewer micro-benchmark repeats; the seven-minute scale bench is read from
+# **Time:** about 20 s (fast mode takes fewer timing repeats; the seven-minute scale bench is read from
 # `data/results/bench/scales.json`). **Needs:** notebook 04 (ReMask) and 07 (the heads).
 #
 # **In the paper:** "Training and Inference": ReMask refines all tokens in parallel over I iterations.
@@ -42,7 +42,7 @@ from pathlib import Path
 
 from tsmask_lite.utils.runtime import fast_mode, seed_everything
 
-FAST = fast_mode()                      # TSMASK_FAST=1: fewer micro-benchmark repeats
+FAST = fast_mode()                      # TSMASK_FAST=1: fewer timing repeats in Step 2
 seed_everything(0)
 
 import matplotlib.pyplot as plt
@@ -72,16 +72,21 @@ print(f"fast mode: {FAST}, torch threads: {torch.get_num_threads()}")
 #    + \sum_{\text{others}} E_o\,c_\text{elem} + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
 #
 # A product with few rows $m$ (a pass over 32 tokens has 32) runs below the peak rate, so $P$ depends on $m$.
-# A one-token pass reads every weight to do 2 FLOPs per weight: bandwidth-bound. A 32-token pass does 64 per weight
-# for the same reads. `measure_host` measures the constants on this machine.
+# Whichever term of the max is larger names the regime: *bandwidth-bound* when reading the weights takes longer,
+# *compute-bound* when the arithmetic does. A float32 weight is 4 bytes and each token does 2 FLOPs with it. So a
+# one-token pass does 0.5 FLOPs per byte read, and a 32-token pass 16. A machine whose rate is $k$ FLOPs per byte
+# of bandwidth is bandwidth-bound below $k$ and compute-bound above it. `measure_host` measures the constants on
+# your machine (an "operation" is one call into torch's kernel library, aten).
 
 # %%
-host = measure_host(threads=1, repeats=5 if FAST else 20)
+host = measure_host(threads=1, repeats=20)         # about 3 s; the same in fast mode (fewer repeats are too noisy)
 rows = np.array([m for m, _ in host.flop_rate])
 rates = np.array([r for _, r in host.flop_rate]) / 1e9
 print(f"bandwidth {host.bandwidth / 1e9:.1f} GB/s, conv {host.conv_rate / 1e9:.1f} GFLOP/s, "
       f"{host.element_s * 1e9:.2f} ns per element, {host.op_overhead_s * 1e6:.1f} us per operation, "
       f"{host.module_overhead_s * 1e6:.1f} us per module call")
+print(f"balance: {host.rate(1024) / host.bandwidth:.1f} FLOPs per byte at the peak rate, "
+      f"{host.rate(32) / host.bandwidth:.1f} at 32 rows")
 fig, ax = plt.subplots(figsize=(5, 3))
 ax.semilogx(rows, rates, "o-", color=CYCLE[0])
 ax.set(xlabel="rows m of an m x 1024 by 1024 x 1024 product", ylabel="GFLOP/s, one thread",
@@ -92,10 +97,13 @@ assert rates[-1] > rates[0] and host.bandwidth > 1e9 and host.op_overhead_s > 0
 # %% [markdown]
 # ## Step 2 · The course's passes are all overhead
 #
-# `profile` runs a callable once under a `TorchDispatchMode` and counts every operation, its FLOPs, the weight
-# bytes it reads and the module calls. Here: one chunk of the shipped policy, decoded three ways.
+# `profile` runs a callable once under a `TorchDispatchMode` (a hook that sees every aten operation) and counts
+# the operations, their FLOPs, the weight bytes they read and the module calls. Here: one chunk of the shipped
+# policy, decoded three ways. PyTorch's fused fast path for the VLM's layers is off, as in the scale bench, so
+# the profile sees every operation that runs.
 
 # %%
+torch.backends.mha.set_fastpath_enabled(False)
 policy, _ = TSMaskPolicy.load(SHIPPED)
 fns, modules = decoders(policy.model, policy.num_iters)
 obs = random_observation(policy.model.backbone.config)
@@ -112,27 +120,31 @@ assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token
 
 # %% [markdown]
 # At width 64 a pass's arithmetic takes microseconds; its hundreds of operations take milliseconds. So ReMask's
-# 8 passes over 32 tokens cost about as much as 8 one-token passes. The autoregressive head's 32 passes then cost
-# about 2 times ReMask's 8, not 4: the ratio follows the operation counts.
+# passes over 32 tokens cost about as much as one-token passes. The autoregressive head runs about 3 times as
+# many operations as ReMask, and takes about 2 times as long, not 4. The gap between 3 and 2: ReMask's operations
+# work on 32-token tensors (sampling over 256 bins for each), so each costs more than a one-token one.
 #
 # ## Step 3 · From the course's size to the paper's
 #
 # `python -m tsmask_lite.bench --scales course qwen-6x256 qwen-12x512 qwen2.5-0.5b` times the three decoders at four
 # sizes: the course model, two Qwen2-shaped backbones and the paper's Qwen2.5-0.5B shape (24 layers, width 896),
 # each with a layer-aligned expert of half the backbone's width (random weights: latency does not depend on them),
-# at batch 1 and 10, on one thread and on all. Each point sits beside the cost model's prediction.
+# at batch 1 and 10, on one thread and on all. Each point sits beside the cost model's prediction. The JSON was
+# written on the course's 2-core reference machine; your machine's constants (Step 1) will differ.
 
 # %%
 bench = json.loads(SCALES.read_text())
-print(f"{'scale':14s} {'params':>8s} {'batch':>5s} {'threads':>7s} {'ReMask ms':>10s} {'AR ms':>9s} "
+print(f"{'scale':14s} {'params':>8s} {'no emb.':>8s} {'batch':>5s} {'threads':>7s} {'ReMask ms':>10s} {'AR ms':>9s} "
       f"{'AR / ReMask':>11s} {'worst prediction error':>23s}")
 for row in bench["scales"]:
     for p in row["points"]:
         worst = max(p["prediction_error"].values(), key=abs)
-        print(f"{row['name']:14s} {row['params'] / 1e6:7.1f}M {p['batch']:5d} {p['threads']:7d} {p['remask_ms']:10.1f} "
+        sizes = f"{row['params'] / 1e6:7.1f}M {row['params_non_embedding'] / 1e6:7.1f}M"
+        print(f"{row['name']:14s} {sizes} {p['batch']:5d} {p['threads']:7d} {p['remask_ms']:10.1f} "
               f"{p['ar_ms']:9.1f} {p['ar_vs_remask']:11.2f} {worst:+23.0%}")
 errors = [e for row in bench["scales"] for p in row["points"] for e in p["prediction_error"].values()]
-print(f"prediction within 30% at {sum(abs(e) <= 0.3 for e in errors)} of {len(errors)} points")
+print(f"prediction within 30% at {sum(abs(e) <= 0.3 for e in errors)} of {len(errors)} points, "
+      f"under the measurement at {sum(e < 0 for e in errors)}")
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -141,12 +153,12 @@ for k, key in enumerate(("remask_ms", "ar_ms", "regression_ms")):
     axes[0].loglog(*zip(*pts), "o", color=CYCLE[k], label=key.replace("_ms", ""))
 lims = np.array([1, 2e4])
 axes[0].loglog(lims, lims, "k-", lw=0.8)
-axes[0].fill_between(lims, lims / 1.3, lims * 1.3, color="0.9")
+axes[0].fill_between(lims, lims / 1.3, lims / 0.7, color="0.8")       # predicted / measured - 1 within 30%
 axes[0].set(xlabel="predicted ms", ylabel="measured ms", title="cost model against the bench (grey: 30%)")
 axes[0].legend()
 params = [row["params_non_embedding"] for row in bench["scales"]]
 cpu = [next(p["ar_vs_remask"] for p in row["points"] if p["batch"] == 1 and p["threads"] == 1) for row in bench["scales"]]
-axes[1].semilogx(params, cpu, "o-", color=CYCLE[0], label="this CPU, measured")
+axes[1].semilogx(params, cpu, "o-", color=CYCLE[0], label="the reference CPU, one thread, measured")
 for k, gpu in enumerate(GPU_SPECS):
     pred = [next(p["ar_vs_remask"] for p in row["gpu_predicted"][gpu] if p["batch"] == 1) for row in bench["scales"]]
     axes[1].semilogx(params, pred, "s^"[k] + "--", color=CYCLE[1 + k], label=f"{gpu}, predicted")
@@ -159,18 +171,21 @@ plt.show()
 assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5b"
 
 # %% [markdown]
-# On this CPU ReMask's advantage *shrinks* as the model grows: 2x at the course's size, about 1.3x at the paper's
-# shape, and at batch 10 the autoregressive head is faster. The reason is the machine's balance. Its peak rate is
-# about 4 FLOPs per byte of bandwidth (Step 1). A 32-token pass does 16 FLOPs per byte of weights (2 per weight per
-# token, 4 bytes per weight). So here the 32-token pass is bound by arithmetic and costs several one-token passes.
-# Eight of them cost about what 32 one-token passes cost.
+# The model under-predicts more often than not: element-wise work and small convolutions are priced coarsely.
+#
+# On one thread ReMask's advantage *shrinks* as the model grows: 2x at the course's size, about 1.3x at the paper's
+# shape. The reason is the machine's balance, about 4 FLOPs per byte (Step 1). A 32-token pass does 16, so here it
+# is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it saves
+# little. At batch 10 it is worse: ReMask does 7 times the autoregressive head's arithmetic (7 passes over 32
+# tokens against 32 over one), and once both are compute-bound, the arithmetic decides. The autoregressive head is faster there at
+# every Qwen size on one thread.
 
 # %% [markdown]
 # ## Step 4 · What the GPU regime looks like
 #
 # A GPU does about 20 FLOPs per byte in float32, so a 32-token pass stays bound by its weight reads: that is the
-# paper's regime. `GPU_SPECS` holds an H100's data-sheet numbers; they are not measured here, and no GPU was used to
-# make this notebook. Two ways of driving it are priced. Eager PyTorch: an assumed 6 us per operation, plus this
+# paper's regime. `GPU_SPECS` holds an H100's data-sheet numbers, with 67 TFLOP/s assumed at every row count; they
+# are not measured here, and no GPU was used to make this notebook. Two ways of driving it are priced. Eager PyTorch: an assumed 6 us per operation, plus this
 # machine's Python around every module. A replayed CUDA graph: an assumed 1 us per kernel and no Python. Here are
 # the course's profiles from Step 2, priced both ways:
 
@@ -179,14 +194,15 @@ gpus = {name: gpu_constants(name, host) for name in GPU_SPECS}
 for name, p in counts.items():
     priced = "   ".join(f"{g}: {1e3 * p.predict_s(c):6.2f} ms" for g, c in gpus.items())
     print(f"course {name:14s} this CPU: {1e3 * p.predict_s(host):6.2f} ms   {priced}")
-print(json.dumps(bench["crossover"], indent=1))
+print(json.dumps(bench["crossover"], indent=1))     # the first scale reaching 3x at batch 1 (null: none), the best
 assert all(p.predict_s(c) > 0 for p in counts.values() for c in gpus.values())
 
 # %% [markdown]
-# On the GPU the weight reads stop deciding. At the paper's shape an expert pass reads 0.4 GB in about 0.12 ms,
-# but it runs about 870 operations. Even at 1 us each, they cost more than the reads. So the predicted ratio stays
-# near the ratio of operation counts, about 3x, whether eager or graphed (`crossover` above). To get the 4x that
-# 8 passes against 32 allow, a pass must cost less than its weight reads: fused kernels, not only a bigger model.
+# On the GPU the weight reads stop deciding. At the paper's shape an expert pass reads about 0.25 GB (the
+# conditioning keys and values are computed once per chunk) in under 0.1 ms, but it runs about 870 operations.
+# Even at 1 us each, they cost more than the reads. So the predicted ratio stays near the ratio of operation counts,
+# about 3x, eager or graphed (`crossover` above). The ratio could approach 32 / 7 (the shared VLM pass keeps it
+# below) only if a pass cost no more than its weight reads: fused kernels, not only a bigger model.
 #
 # ## Exercise · One product's time
 #
@@ -212,7 +228,7 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - A pass costs its arithmetic or its weight reads, whichever is slower, plus a fixed price per operation and per
 #   module call; micro-benchmarks measure the constants on your machine.
 # - At the course's size the fixed prices are nearly all of it, so ReMask's advantage over autoregressive decoding
-#   is the ratio of operation counts, about 2x.
+#   follows the operation counts: about 2x measured.
 # - On a CPU the advantage shrinks with size: a 32-token pass is bound by arithmetic, so it costs several
 #   one-token passes.
 # - On a GPU a 32-token pass costs what one token costs. The model predicts about 3x, held there by the number of

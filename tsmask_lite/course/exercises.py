@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -567,17 +568,21 @@ def check_product_ms(product_ms: Callable[..., float]) -> CheckResult:
         got, failed = _attempt(product_ms, (flops, weights, rows, host), f"product_ms ({label})")
         if failed:
             return failed
-        if not isinstance(got, (int, float)) or not math.isclose(float(got), want, rel_tol=1e-6):
+        if not isinstance(got, numbers.Real):
+            return CheckResult(WRONG, f"{label}: returned a {type(got).__name__}; return a number (a float) of ms")
+        if not math.isclose(float(got), want, rel_tol=1e-6):
             hint = ""
-            if isinstance(got, (int, float)):
-                compute, memory = 1e3 * flops / host.rate(rows), 1e3 * weights / host.bandwidth
-                if math.isclose(float(got), compute + memory, rel_tol=1e-6):
-                    hint = ": the two costs overlap, so the slower one decides (max, not sum)"
-                elif math.isclose(float(got), 1e3 * flops / host.flop_rate[-1][1], rel_tol=1e-6) or math.isclose(
-                        float(got), max(1e3 * flops / host.flop_rate[-1][1], memory), rel_tol=1e-6):
-                    hint = ": use host.rate(rows), the FLOP rate of a product with that many rows"
-                elif math.isclose(float(got), want / 1e3, rel_tol=1e-6):
-                    hint = ": return milliseconds, not seconds"
+            compute, memory = 1e3 * flops / host.rate(rows), 1e3 * weights / host.bandwidth
+            if math.isclose(float(got), compute + memory, rel_tol=1e-6):
+                hint = ": the two costs overlap, so the slower one decides (max, not sum)"
+            elif math.isclose(float(got), compute, rel_tol=1e-6) or math.isclose(float(got), memory, rel_tol=1e-6):
+                hint = (": take the max of both terms (at one row the weight reads are slower, at many rows "
+                        "the arithmetic)")
+            elif math.isclose(float(got), 1e3 * flops / host.flop_rate[-1][1], rel_tol=1e-6) or math.isclose(
+                    float(got), max(1e3 * flops / host.flop_rate[-1][1], memory), rel_tol=1e-6):
+                hint = ": use host.rate(rows), the FLOP rate of a product with that many rows"
+            elif math.isclose(float(got), want / 1e3, rel_tol=1e-6):
+                hint = ": return milliseconds, not seconds"
             return CheckResult(WRONG, f"{label}: returned {got!r}, expected {want:.4g} ms{hint}")
     return CheckResult(CORRECT, f"all {len(probes)} products agree with the cost model, from bandwidth-bound to "
                                 f"compute-bound.")
