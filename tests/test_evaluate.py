@@ -101,6 +101,22 @@ def test_evaluate_command_writes_results_rollouts_and_videos(tmp_path):
         assert failure["what"] == describe(replayed[failure["seed"]])
 
 
+def test_an_evaluation_on_onnx_runtime_takes_the_same_actions(tmp_path):
+    pytest.importorskip("onnxruntime")
+    out = tmp_path / "run"
+    train(tiny_config(out, steps=2, checkpoint_every=2), progress=False)
+    actions = {}
+    for runtime in ("torch", "onnx"):
+        json_path = tmp_path / f"{runtime}.json"
+        main(["--checkpoint", str(out / "policy.safetensors"), "--episodes-per-task", "1", "--seed", "3",
+              "--tasks", "object/red_cube_in_bin", "--json", str(json_path), "--rollouts", str(tmp_path / runtime),
+              "--parallel", "1", "--runtime", runtime])
+        assert json.loads(json_path.read_text())["decoding"]["runtime"] == runtime
+        (episode,) = [load_episode(f) for f in (tmp_path / runtime).glob("*.npz")]
+        actions[runtime] = episode["actions"]
+    assert np.array_equal(actions["torch"], actions["onnx"])
+
+
 def test_unknown_task_is_an_error_listing_valid_ones(tmp_path):
     with pytest.raises(SystemExit):
         main(["--checkpoint", "x.safetensors", "--tasks", "spatial/nope"])
