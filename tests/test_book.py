@@ -22,6 +22,8 @@ from pathlib import Path
 import cv2
 import pytest
 
+from tsmask_lite import COURSE_MAP
+
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted(p.stem for p in (ROOT / "notebooks").glob("*.ipynb"))
 CHROMIUM = shutil.which("chromium")
@@ -88,7 +90,7 @@ def _html(book: Path, page: str) -> str:
 
 
 def test_every_notebook_is_a_chapter_in_order_with_previous_and_next(book):
-    assert len(NOTEBOOKS) == 9 and NOTEBOOKS[0] == "00_welcome"
+    assert NOTEBOOKS == [name for name, _ in COURSE_MAP]             # every notebook, in the course's order
     assert 'url=book/index.html' in _html(book, "index.html"), "the site's index.html leads to the contents"
     contents = _html(book, "book/index.html")
     linked = re.findall(r'href="\.\./notebooks/(\d\d_\w+)\.html"', contents)
