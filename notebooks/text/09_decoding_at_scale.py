@@ -199,7 +199,7 @@ assert all(p.predict_s(c) > 0 for p in counts.values() for c in gpus.values())
 
 # %% [markdown]
 # On the GPU the weight reads stop deciding. At the paper's shape an expert pass reads about 0.25 GB (the
-# conditioning keys and values are computed once per chunk) in under 0.1 ms, but it runs about 870 operations.
+# conditioning keys and values are computed once per chunk) in under 0.1 ms, but it runs about 1,000 operations.
 # Even at 1 us each, they cost more than the reads. So the predicted ratio stays near the ratio of operation counts,
 # about 3x, eager or graphed (`crossover` above). The ratio could approach 32 / 7 (the shared VLM pass keeps it
 # below) only if a pass cost no more than its weight reads: fused kernels, not only a bigger model.
