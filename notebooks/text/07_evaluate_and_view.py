@@ -238,7 +238,7 @@ for table in ablations.values():
 # %% [markdown]
 # **In the paper's metric.** Table III by closed-loop success (one training budget; 50 layouts per long task, 20
 # per other task), one value per training seed so far: a first look. Paired over two seeds, 1D at the same r loses
-# 13 points on long, inside a wide interval; on seed 0, 1D at the matched fraction loses none.
+# 13 points on long and 1D at the matched fraction gains 2, both inside wide intervals.
 
 # %%
 closed = json.loads((RESULTS / "ablations_closed_loop.json").read_text())
