@@ -184,8 +184,8 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 # ## Step 4 · What the GPU regime looks like
 #
 # A GPU does about 20 FLOPs per byte in float32, so a 32-token pass stays bound by its weight reads: that is the
-# paper's regime. `GPU_SPECS` holds an H100's data-sheet numbers, with 67 TFLOP/s assumed at every row count; they
-# are not measured here, and no GPU was used to make this notebook. Two ways of driving it are priced. Eager PyTorch: an assumed 6 us per operation, plus this
+# paper's regime. `GPU_SPECS` holds an H100's data-sheet numbers (not measurements), with 67 TFLOP/s assumed at
+# every row count. Two ways of driving it are priced. Eager PyTorch: an assumed 6 us per operation, plus this
 # machine's Python around every module. A replayed CUDA graph: an assumed 1 us per kernel and no Python. Here are
 # the course's profiles from Step 2, priced both ways:
 

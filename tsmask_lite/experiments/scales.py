@@ -37,6 +37,7 @@ from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.hf_backbone import HFCausalLMBackbone, encoder_options
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.utils.cost_model import GPU_SPECS, HostConstants, gpu_constants, measure_host, profile
+from tsmask_lite.utils.runtime import layers_op_by_op
 from tsmask_lite.utils.timing import interleaved_median_ms
 from tsmask_lite.vlm import VLMConfig
 
@@ -185,11 +186,7 @@ def run_scales(course: TSMaskModel, names: list[str], num_iters: int, batches: t
     if unknown:
         raise ValueError(f"unknown scale(s) {', '.join(unknown)}; known: {', '.join(SCALE_NAMES)}")
     hosts = {n: measure_host(n, host_repeats) for n in threads}
-    fastpath = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(False)       # so the counter sees each operation it times
-    try:
+    with layers_op_by_op():                               # so the counter sees each operation it times
         rows = [bench_scale(name, course, num_iters, batches, threads, repeats, hosts) for name in names]
-    finally:
-        torch.backends.mha.set_fastpath_enabled(fastpath)
     return {"scales": rows, "hosts": {str(n): h.to_dict() for n, h in hosts.items()},
             "gpu_specs": GPU_SPECS, "crossover": crossover(rows)}

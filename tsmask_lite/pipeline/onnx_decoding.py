@@ -29,6 +29,7 @@ from torch import nn
 from tsmask_lite.bridge import ConditionKV
 from tsmask_lite.decoding import remask_decode
 from tsmask_lite.model import TSMaskModel
+from tsmask_lite.utils.runtime import layers_op_by_op
 from tsmask_lite.vlm import LiteVLM
 
 
@@ -73,15 +74,10 @@ def _example(model: TSMaskModel, batch: int) -> dict[str, torch.Tensor]:
 
 def _export(module: nn.Module, args: tuple[torch.Tensor, ...], names: list[str], outputs: list[str]) -> bytes:
     buffer = io.BytesIO()
-    fastpath = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(False)          # export the lite VLM's layers op by op
-    try:
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")                  # the exporter's deprecation and tracer notices
-            torch.onnx.export(module, args, buffer, input_names=names, output_names=outputs, opset_version=17,
-                              dynamo=False)
-    finally:
-        torch.backends.mha.set_fastpath_enabled(fastpath)
+    with layers_op_by_op(), warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")                      # the exporter's deprecation and tracer notices
+        torch.onnx.export(module, args, buffer, input_names=names, output_names=outputs, opset_version=17,
+                          dynamo=False)
     return buffer.getvalue()
 
 

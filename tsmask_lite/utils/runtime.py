@@ -11,6 +11,7 @@ Three things every notebook's setup cell needs, in one place:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import random
@@ -84,3 +85,16 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         commit = "unknown"
     return f"{__version__}+{commit}"
+
+
+@contextlib.contextmanager
+def layers_op_by_op():
+    """Run ``nn.TransformerEncoderLayer`` without PyTorch's fused inference fast path inside the block
+    (restored after it), so each of a layer's operations is a separate aten call: one a profiler or an
+    exporter sees, where the fast path runs about 20 of them inside one."""
+    enabled = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        yield
+    finally:
+        torch.backends.mha.set_fastpath_enabled(enabled)
