@@ -5,7 +5,15 @@ import math
 import pytest
 import torch
 
-from tsmask_lite.decoding import remask_counts, remask_decode, remask_gamma, remask_passes
+from tsmask_lite.decoding import (
+    draw_uniform,
+    remask_counts,
+    remask_decode,
+    remask_gamma,
+    remask_passes,
+    stable_lowest_k,
+)
+from tsmask_lite.masking import lowest_k
 
 T, D, V = 4, 3, 256
 
@@ -117,3 +125,24 @@ def test_errors():
         remask_decode(lambda t, m: torch.full((1, T, D, V), float("nan")), 1, T, D, 4, mask_id=V)
     with pytest.raises(ValueError, match="reserved for \\[MASK\\]"):
         remask_decode(lambda t, m: torch.zeros(1, T, D, V + 1), 1, T, D, 4, mask_id=V)
+
+
+def test_the_comparison_ranking_is_a_stable_sorts():
+    """ReMask ranks by pairwise comparison (an exported graph cannot sort stably): the same sets as
+    ``masking.lowest_k``'s stable double argsort, ties and kept (inf) entries included."""
+    g = torch.Generator().manual_seed(0)
+    for _ in range(300):
+        scores = torch.randint(0, 5, (3, 32), generator=g).float()
+        scores[scores == 4] = float("inf")
+        k = int(torch.randint(0, 33, (1,), generator=g))
+        assert torch.equal(stable_lowest_k(scores, k), lowest_k(scores, k))
+
+
+def test_uniform_numbers_drawn_beforehand_give_the_generators_tokens():
+    predict, _ = random_predict()
+    g = torch.Generator().manual_seed(5)
+    uniform = torch.stack([draw_uniform((2, T, D, V), g) for _ in range(6)])
+    a = remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, generator=torch.Generator().manual_seed(5))
+    b = remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, uniform=uniform)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, uniform=uniform.flip(0)))

@@ -30,7 +30,7 @@ def test_onnx_decoding_gives_the_eager_tokens(batch):
                                  generator=torch.Generator().manual_seed(7))
             fast = onnx.decode(obs, 4, temperature, greedy, generator=torch.Generator().manual_seed(7))
             assert torch.equal(eager, fast), (greedy, temperature)
-    assert set(onnx.sessions) == {batch}                           # one exported pair per batch size
+    assert {key[0] for key in onnx.sessions} == {1 if batch == 1 else 4}   # batches padded to a power of two
 
 
 def test_the_shipped_policy_predicts_the_same_actions_on_onnx_runtime():
@@ -58,5 +58,15 @@ def test_onnx_decoding_refuses_what_it_cannot_run():
     del obs["proprio"]
     with pytest.raises(KeyError, match="proprio"):
         onnx.decode(obs)
+    with pytest.raises(ValueError, match="temperature must be a positive number"):
+        onnx.decode(uint8_batch(words, 1), temperature=0.0)
     with pytest.raises(ValueError, match="runtime must be one of"):
         TSMaskPolicy.load(SHIPPED, runtime="tensorrt")
+
+
+def test_onnx_decoding_reports_non_finite_logits():
+    model, words = tiny_model()
+    with torch.no_grad():
+        model.expert.head[-1].bias.fill_(float("nan"))
+    with pytest.raises(ValueError, match="NaN or inf logits"):
+        OnnxReMask(model).decode(uint8_batch(words, 1), 2, greedy=True)

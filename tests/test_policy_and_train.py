@@ -249,6 +249,17 @@ def test_ablation_table_trains_each_variant_and_shares_identical_runs(tmp_path):
     assert again["runs"]["2d"] == results["runs"]["lambda_0.5"]
 
 
+def test_the_recipe_tables_levers_get_their_own_runs_and_its_base_is_the_2d_run(tmp_path):
+    from tsmask_lite.experiments.ablations import REFERENCE, TABLES, run_name
+
+    base = tiny_config(tmp_path)
+    names = {v: run_name(base.override(**o, seed=2)) for v, o in TABLES["recipe"].items()}
+    assert names["base"] == run_name(base.override(**TABLES["masks"]["2d"], seed=2)) == "2d_lam0.5_aligned_sigma1.5_seed2"
+    assert names["ema"] == "2d_lam0.5_aligned_sigma1.5_ema0.999_seed2"
+    assert names["unroll_fill"] == "2d_lam0.5_aligned_sigma1.5_fill_seed2"
+    assert base.override(**TABLES["recipe"]["ema"]).optim.ema_decay == 0.999 and REFERENCE["recipe"] == "base"
+
+
 def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pairs_by_seed(tmp_path, monkeypatch):
     import tsmask_lite.pipeline.evaluate as evaluate_module
     from tsmask_lite.envs import list_tasks

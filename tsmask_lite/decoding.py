@@ -29,8 +29,6 @@ from dataclasses import dataclass
 
 import torch
 
-from tsmask_lite.masking import lowest_k
-
 REMASK_RULES = ("remask", "maskgit")
 
 
@@ -84,15 +82,22 @@ class DecodeStep:
     argmax: torch.Tensor        # (B, T, D) int64: the model's most likely token at every position this iteration
 
 
-def _choose(logits: torch.Tensor, temperature: float, greedy: bool,
-            generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sample (Gumbel-max) or take the arg-max of softmax(logits / temperature); return ids and probs."""
+def draw_uniform(shape: tuple[int, ...], generator: torch.Generator | None) -> torch.Tensor:
+    """The uniform numbers one sampled iteration draws for logits of ``shape``, in the order it draws them."""
+    return torch.rand(shape, generator=generator)
+
+
+def _choose(logits: torch.Tensor, temperature: float, greedy: bool, generator: torch.Generator | None,
+            uniform: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample (Gumbel-max) or take the arg-max of softmax(logits / temperature); return ids and probs.
+    ``uniform`` replaces this iteration's ``draw_uniform`` (drawn before, e.g. outside an exported graph)."""
     scaled = logits.float() if temperature == 1 else logits.float() / temperature
     if greedy:
         choice = scaled.argmax(dim=-1)
     else:
-        u = torch.rand(scaled.shape, generator=generator).to(scaled.device).clamp_(1e-12, 1 - 1e-12)
-        choice = (scaled - u.log_().neg_().log_()).argmax(dim=-1)          # Gumbel noise log(-log u), in place
+        u = draw_uniform(scaled.shape, generator) if uniform is None else uniform
+        u = u.to(scaled.device).clamp(1e-12, 1 - 1e-12)
+        choice = (scaled - u.log().neg().log()).argmax(dim=-1)          # Gumbel noise log(-log u)
     confidence = scaled.softmax(dim=-1).gather(-1, choice.unsqueeze(-1)).squeeze(-1)
     return choice, confidence
 
@@ -105,22 +110,35 @@ def _checked(logits: torch.Tensor, mask: torch.Tensor, batch: int, T: int, D: in
     if logits.shape[-1] > mask_id:
         raise ValueError(f"predict returned {logits.shape[-1]} logits per token, but ids >= mask_id {mask_id} "
                          f"are reserved for [MASK]")
-    # one reduction in the usual case; the position-wise check only when something is not finite
-    if not torch.isfinite(logits.sum()) and (mask & ~torch.isfinite(logits).all(dim=-1)).any():
+    # one reduction in the usual case; the position-wise check only when something is not finite (an
+    # exported graph cannot branch on data: it reports finiteness as an output instead, onnx_decoding.py)
+    if not torch.jit.is_tracing() and not torch.isfinite(logits.sum()) and (mask & ~torch.isfinite(logits).all(dim=-1)).any():
         raise ValueError("predict returned NaN or inf logits at masked positions")
     return logits
+
+
+def stable_lowest_k(scores: torch.Tensor, k: int) -> torch.Tensor:
+    """True at the ``k`` lowest entries along the last axis, ties to the earlier entry: the rank of entry
+    j is #{i: s_i < s_j} + #{i < j: s_i = s_j}, as a stable sort gives it (``masking.lowest_k``), by
+    pairwise comparison, which an exported ONNX graph can run (a stable sort it cannot; 32 x 32 here)."""
+    n = scores.shape[-1]
+    before = torch.ones(n, n, dtype=torch.bool, device=scores.device).tril(-1)       # [j, i]: i < j
+    a, b = scores.unsqueeze(-1), scores.unsqueeze(-2)                                 # s_j, s_i
+    ranks = ((b < a) | ((b == a) & before)).sum(dim=-1)
+    return ranks < k
 
 
 def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], batch: int, T: int, D: int,
                   num_iters: int, mask_id: int = 256, temperature: float = 1.0, greedy: bool = False,
                   rule: str = "remask", generator: torch.Generator | None = None, return_history: bool = False,
-                  device: torch.device | str = "cpu"):
+                  device: torch.device | str = "cpu", uniform: torch.Tensor | None = None):
     """Decode a (batch, T, D) token grid in ``num_iters`` parallel passes of ``predict(tokens, mask)``.
 
     ``predict`` gets the current grid (``mask_id`` at masked positions) and the bool mask and returns
     logits (batch, T, D, V); it is not called again for a grid that an iteration left unchanged.
     Returns the int64 tokens; with ``return_history=True`` returns ``(tokens, history)``, one
-    ``DecodeStep`` per iteration.
+    ``DecodeStep`` per iteration. ``uniform`` (num_iters, batch, T, D, V), when sampling, holds the
+    numbers each iteration would draw from ``generator`` (``draw_uniform``), drawn beforehand.
     """
     if temperature <= 0 or not math.isfinite(temperature):
         raise ValueError(f"temperature must be a positive number, got {temperature}")
@@ -128,16 +146,16 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     tokens = torch.full((batch, T, D), mask_id, dtype=torch.long, device=device)
     mask = torch.ones(batch, T, D, dtype=torch.bool, device=device)
     history = []
-    for still_masked, new_grid in zip(counts, _new_grid(T * D, counts)):
+    for i, (still_masked, new_grid) in enumerate(zip(counts, _new_grid(T * D, counts))):
         if new_grid:                  # an iteration that kept nothing left the grid, so its logits, as they were
             logits = _checked(predict(tokens, mask), mask, batch, T, D, mask_id)
-        choice, confidence = _choose(logits, temperature, greedy, generator)
+        choice, confidence = _choose(logits, temperature, greedy, generator, None if uniform is None else uniform[i])
         filled = mask
         tokens = torch.where(filled, choice, tokens)
         confidence = torch.where(filled, confidence, torch.zeros_like(confidence))
         # re-mask the `still_masked` lowest-confidence tokens of Omega_i; kept tokens never come back
         ranked = torch.where(filled, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
-        mask = lowest_k(ranked, still_masked).view(batch, T, D) & filled
+        mask = stable_lowest_k(ranked, still_masked).view(batch, T, D) & filled
         tokens = torch.where(mask, torch.full_like(tokens, mask_id), tokens)
         if return_history:
             history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence, logits.argmax(dim=-1)))

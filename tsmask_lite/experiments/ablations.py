@@ -3,7 +3,9 @@
 ``--table masks`` (Table III: 2D masks against 1D at the same r and 1D at a matched masked fraction),
 ``--table unroll`` (Table IV: lambda in {0, 0.5, 1}), ``--table bridge`` (layer-aligned against
 last-layer-only conditioning, which the paper does not show) and ``--table targets`` (this course's
-Gaussian neighbour-bin targets against the paper's plain one-hot cross-entropy). The base recipe is
+Gaussian neighbour-bin targets against the paper's plain one-hot cross-entropy) and ``--table recipe``
+(levers for a steadier recipe against the base recipe: an EMA of the weights, decay 0.999, and a
+step-unroll pass that always back-fills at least one token). The base recipe is
 ``TrainConfig``'s defaults, or the ``"train"`` section of ``--config FILE`` (for example
 ``configs/policy.json``), with ``--steps`` and ``--batch-size`` replacing its budget. Each variant is trained with the same
 reduced budget (``--steps``, ``--batch-size``) for every ``--seeds`` value into
@@ -43,9 +45,13 @@ TABLES = {
     "unroll": {"lambda_0": {"lam": 0.0}, "lambda_0.5": {"lam": 0.5}, "lambda_1": {"lam": 1.0}},
     "bridge": {"layer_aligned": {"layer_aligned": True}, "last_layer": {"layer_aligned": False}},
     "targets": {"neighbour_bins": {"bin_sigma": 1.5}, "one_hot": {"bin_sigma": 0.0}},
+    # levers for a steadier recipe, each against the base recipe as it is: an EMA of the weights, an unroll
+    # pass that back-fills at least one token
+    "recipe": {"base": {}, "ema": {"ema_decay": 0.999}, "unroll_fill": {"unroll_fill_at_least_one": True}},
 }
 # the reference variant of each table (the paper's method): closed-loop differences are taken from it
-REFERENCE = {"masks": "2d", "unroll": "lambda_0.5", "bridge": "layer_aligned", "targets": "neighbour_bins"}
+REFERENCE = {"masks": "2d", "unroll": "lambda_0.5", "bridge": "layer_aligned", "targets": "neighbour_bins",
+             "recipe": "base"}
 # two-sided 97.5% Student t quantiles by degrees of freedom (1..10)
 _T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228]
 
@@ -77,9 +83,13 @@ def paired_differences(table: dict, metric: str = "val_mae") -> dict:
 
 def run_name(config: TrainConfig) -> str:
     """Folder name of a run, from the switches the tables vary (so Table III's 2D run, Table IV's
-    lambda = 0.5 run and the bridge table's layer-aligned run are one and the same)."""
+    lambda = 0.5 run, the bridge table's layer-aligned run and the recipe table's base run are one and
+    the same); the recipe levers are named only when they are on."""
     bridge = "aligned" if config.model.layer_aligned else "lastlayer"
-    return f"{config.loss.mask_scheme}_lam{config.loss.lam:g}_{bridge}_sigma{config.loss.bin_sigma:g}_seed{config.seed}"
+    levers = (f"_ema{config.optim.ema_decay:g}" if config.optim.ema_decay else "") + \
+             ("_fill" if config.loss.unroll_fill_at_least_one else "")
+    return (f"{config.loss.mask_scheme}_lam{config.loss.lam:g}_{bridge}_sigma{config.loss.bin_sigma:g}{levers}"
+            f"_seed{config.seed}")
 
 
 def run_table(table: str, base: TrainConfig, seeds: list[int], runs: Path, episodes_per_task: int = 0,

@@ -2,63 +2,65 @@
 
 At batch 1 on a CPU a chunk is mostly per-operation overhead (``utils/cost_model.py``, notebook 09):
 hundreds of small aten operations and Python module calls per pass. ONNX Runtime runs an exported
-graph with fused attention and normalisation kernels and no Python per operation. ``OnnxReMask``
-exports two graphs of a ``TSMaskModel`` on the lite VLM:
+graph with fused kernels and no Python per operation. ``OnnxReMask`` exports the whole of
+``TSMaskModel.decode(..., cached=True)`` as one graph: the VLM and every block's AQ/task keys and
+values once, then the ReMask iterations (``decoding.remask_decode``: the expert passes, sampling,
+confidences, re-masking), unrolled, since their counts are fixed by I. One ``run`` call per chunk.
 
-* the condition: observation batch -> every expert block's AQ/task keys, values and attention mask
-  (and the AQ summary), run once per chunk, as the eager path runs the VLM once;
-* one expert pass: token grid + the condition -> logits (B, T, D, V), run once per new grid.
-
-The ReMask iterations themselves (``decoding.remask_decode``: sampling, confidences, re-masking) stay
-in torch, with the same random stream, so greedy and sampled decoding give the same tokens as the
-eager path whenever float rounding does not split a tie (the graphs' logits differ from eager ones
-by about 1e-6). Optional: needs ``pip install -e '.[onnx]'`` (``onnxruntime``, ``onnx``). The graphs
-are exported with torch's TorchScript-based exporter, which traces one example; the example has a
-padded instruction, so the traced graph keeps the padding mask for every input.
+Sampling draws its uniform numbers in torch, before the graph runs, with the same calls in the same
+order as the eager path (``decoding.draw_uniform``), and passes them in; so greedy and sampled
+decoding give the eager path's tokens whenever float rounding does not split a tie (the graph's
+logits differ from eager ones by about 1e-6). The graph also returns whether every pass's logits
+were finite, the check the eager path makes between passes. Optional: needs ``pip install -e
+'.[onnx]'`` (``onnxruntime``, ``onnx``). The graph is exported with torch's TorchScript-based
+exporter, which traces one example; the example has a padded instruction, so the traced graph keeps
+the padding mask for every input.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
+import math
 import warnings
-from dataclasses import replace
+from collections.abc import Iterator
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
-from tsmask_lite.bridge import ConditionKV
-from tsmask_lite.decoding import remask_decode
+from tsmask_lite.decoding import draw_uniform, remask_counts, remask_decode
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.utils.runtime import layers_op_by_op
 from tsmask_lite.vlm import LiteVLM
 
 
-class _ConditionGraph(nn.Module):
-    """Observation tensors in a fixed order -> the flat per-block condition tensors."""
+class _DecodeGraph(nn.Module):
+    """Observation tensors in a fixed order (then, when sampling, the iterations' uniform numbers)
+    -> the token grids and whether every expert pass's logits were finite."""
 
-    def __init__(self, model: TSMaskModel, keys: list[str]) -> None:
+    def __init__(self, model: TSMaskModel, keys: list[str], num_iters: int, temperature: float, greedy: bool,
+                 rule: str) -> None:
         super().__init__()
         self.model, self.keys = model, keys
+        self.num_iters, self.temperature, self.greedy, self.rule = num_iters, temperature, greedy, rule
 
-    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        conditions = self.model.expert.condition(self.model.backbone(dict(zip(self.keys, inputs))))
-        flat = tuple(t for c in conditions for t in (c.keys, c.values, c.attn_mask))
-        return flat + ((conditions[0].aq_summary,) if conditions[0].aq_summary is not None else ())
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        batch = dict(zip(self.keys, inputs))
+        uniform = None if self.greedy else inputs[len(self.keys)]
+        condition = self.model.expert.condition(self.model.backbone(batch))
+        finite = []
 
+        def predict(tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+            logits = self.model.expert(tokens, condition)
+            finite.append(torch.isfinite(logits).all())
+            return logits
 
-class _ExpertGraph(nn.Module):
-    """A token grid and the flat condition tensors -> one expert pass's logits."""
-
-    def __init__(self, model: TSMaskModel) -> None:
-        super().__init__()
-        self.expert = model.expert
-
-    def forward(self, tokens: torch.Tensor, *flat: torch.Tensor) -> torch.Tensor:
-        n = self.expert.config.num_layers
-        conditions = [ConditionKV(flat[3 * i], flat[3 * i + 1], None, attn_mask=flat[3 * i + 2]) for i in range(n)]
-        if len(flat) > 3 * n:
-            conditions[0] = replace(conditions[0], aq_summary=flat[3 * n])
-        return self.expert(tokens, conditions)
+        cfg = self.model.expert.config
+        tokens = remask_decode(predict, batch["instruction_ids"].shape[0], cfg.T, cfg.D, self.num_iters,
+                               mask_id=self.model.mask_id, temperature=self.temperature, greedy=self.greedy,
+                               rule=self.rule, uniform=uniform)
+        return tokens, torch.stack(finite).all()
 
 
 def _example(model: TSMaskModel, batch: int) -> dict[str, torch.Tensor]:
@@ -72,19 +74,55 @@ def _example(model: TSMaskModel, batch: int) -> dict[str, torch.Tensor]:
     return example
 
 
-def _export(module: nn.Module, args: tuple[torch.Tensor, ...], names: list[str], outputs: list[str]) -> bytes:
+def _attention_products(query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
+                        attn_mask: torch.Tensor | None = None, dropout_p: float = 0.0, is_causal: bool = False,
+                        scale: float | None = None, enable_gqa: bool = False) -> torch.Tensor:
+    """``F.scaled_dot_product_attention`` written out: softmax(q k^T scale + mask) v, the mask bool
+    (True: may attend) or additive."""
+    if dropout_p or is_causal or enable_gqa:
+        raise ValueError("the exported attention has no dropout, causal mask or grouped heads")
+    logits = query * (1 / math.sqrt(query.shape[-1]) if scale is None else scale) @ key.transpose(-1, -2)
+    if attn_mask is not None:
+        logits = logits + (torch.zeros((), dtype=logits.dtype).masked_fill(~attn_mask, float("-inf"))
+                           if attn_mask.dtype == torch.bool else attn_mask)
+    return logits.softmax(dim=-1) @ value
+
+
+@contextlib.contextmanager
+def _attention_as_products() -> Iterator[None]:
+    """While exporting, attention as its three products: the exporter's own translation of
+    ``scaled_dot_product_attention`` adds guards for rows with every key masked (none here: an action
+    token always sees its grid, a VLM token the image tokens), about 180 more graph nodes per chunk,
+    which made it 10% slower in ONNX Runtime."""
+    original = F.scaled_dot_product_attention
+    F.scaled_dot_product_attention = _attention_products
+    try:
+        yield
+    finally:
+        F.scaled_dot_product_attention = original
+
+
+def _export(module: nn.Module, args: tuple[torch.Tensor, ...], names: list[str]) -> bytes:
     buffer = io.BytesIO()
-    with layers_op_by_op(), warnings.catch_warnings(), torch.no_grad():
+    with layers_op_by_op(), _attention_as_products(), warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")                      # the exporter's deprecation and tracer notices
-        torch.onnx.export(module, args, buffer, input_names=names, output_names=outputs, opset_version=17,
-                          dynamo=False)
+        torch.onnx.export(module, args, buffer, input_names=names, output_names=["tokens", "finite"],
+                          opset_version=17, dynamo=False)
     return buffer.getvalue()
 
 
+def _padded(x: torch.Tensor, size: int, dim: int = 0) -> torch.Tensor:
+    """``x`` with copies of its first entry along ``dim`` appended up to ``size`` (rows decode independently)."""
+    extra = size - x.shape[dim]
+    return x if extra == 0 else torch.cat([x, x.narrow(dim, 0, 1).expand(*[extra if d == dim else -1
+                                                                           for d in range(x.dim())])], dim)
+
+
 class OnnxReMask:
-    """ReMask decoding of ``model`` through ONNX Runtime sessions (the module docstring). The graphs
-    have static shapes, about 1.7x faster than with a dynamic batch axis here, so each batch size
-    gets its own pair, exported on first use (about a second)."""
+    """ReMask decoding of ``model`` through ONNX Runtime (the module docstring). The graph has static
+    shapes, about 1.7x faster than with a dynamic batch axis here, so a batch is padded to the next
+    power of two and each such size, with each decoding setting, gets its own graph, exported on
+    first use (several seconds)."""
 
     def __init__(self, model: TSMaskModel, threads: int = 1) -> None:
         """``threads``: ONNX Runtime's intra-op threads. One by default: at the course's size a pass is
@@ -99,25 +137,23 @@ class OnnxReMask:
         self.options.inter_op_num_threads = 1
         self.options.add_session_config_entry("session.intra_op.allow_spinning", "0")   # no busy-waiting threads
         self.keys = list(_example(model, 1))
-        self.sessions: dict[int, tuple] = {}
+        self.sessions: dict[tuple, object] = {}
 
-    def _sessions(self, batch: int) -> tuple:
-        """(condition session, expert session, condition output names) for ``batch`` observations."""
-        if batch not in self.sessions:
+    def _session(self, batch: int, num_iters: int, temperature: float, greedy: bool, rule: str):
+        """The ONNX Runtime session decoding ``batch`` observations with these settings."""
+        key = (batch, num_iters, temperature, greedy, rule)
+        if key not in self.sessions:
             import onnxruntime
 
-            example = _example(self.model, batch)
-            condition = _ConditionGraph(self.model, self.keys)
-            with torch.no_grad():
-                flat = condition(*example.values())
-            names = [f"condition_{i}" for i in range(len(flat))]
-            cfg = self.model.expert.config
-            tokens = torch.full((batch, cfg.T, cfg.D), self.model.mask_id, dtype=torch.long)
-            graphs = (_export(condition, tuple(example.values()), self.keys, names),
-                      _export(_ExpertGraph(self.model), (tokens, *flat), ["tokens", *names], ["logits"]))
-            self.sessions[batch] = (*(onnxruntime.InferenceSession(g, self.options, providers=["CPUExecutionProvider"])
-                                      for g in graphs), names)
-        return self.sessions[batch]
+            example = tuple(_example(self.model, batch).values())
+            names = list(self.keys)
+            if not greedy:
+                cfg = self.model.expert.config
+                example += (torch.rand(num_iters, batch, cfg.T, cfg.D, cfg.num_bins),)
+                names.append("uniform")
+            graph = _export(_DecodeGraph(self.model, self.keys, num_iters, temperature, greedy, rule), example, names)
+            self.sessions[key] = onnxruntime.InferenceSession(graph, self.options, providers=["CPUExecutionProvider"])
+        return self.sessions[key]
 
     def decode(self, batch: dict[str, torch.Tensor], num_iters: int = 8, temperature: float = 1.0,
                greedy: bool = False, rule: str = "remask", generator: torch.Generator | None = None) -> torch.Tensor:
@@ -128,13 +164,18 @@ class OnnxReMask:
         for cam in self.model.backbone.config.cameras:
             if batch[cam].dtype != torch.uint8:
                 raise ValueError(f"ONNX decoding reads uint8 camera images, {cam!r} is {batch[cam].dtype}")
-        size = batch["instruction_ids"].shape[0]
-        condition_session, expert_session, names = self._sessions(size)
-        condition = dict(zip(names, condition_session.run(None, {key: batch[key].numpy() for key in self.keys})))
-
-        def predict(tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-            return torch.from_numpy(expert_session.run(None, {"tokens": tokens.numpy(), **condition})[0])
-
+        if temperature <= 0 or not math.isfinite(temperature):
+            raise ValueError(f"temperature must be a positive number, got {temperature}")
         cfg = self.model.expert.config
-        return remask_decode(predict, size, cfg.T, cfg.D, num_iters, mask_id=self.model.mask_id,
-                             temperature=temperature, greedy=greedy, rule=rule, generator=generator)
+        remask_counts(cfg.T * cfg.D, num_iters, rule)                   # checks num_iters and rule
+        size = batch["instruction_ids"].shape[0]
+        padded = 1 << (size - 1).bit_length()
+        feed = {key: _padded(batch[key], padded).numpy() for key in self.keys}
+        if not greedy:            # what each iteration of the eager path draws, in its order
+            uniform = torch.stack([draw_uniform((size, cfg.T, cfg.D, cfg.num_bins), generator)
+                                   for _ in range(num_iters)])
+            feed["uniform"] = _padded(uniform, padded, dim=1).numpy()
+        tokens, finite = self._session(padded, num_iters, float(temperature), greedy, rule).run(None, feed)
+        if not finite:
+            raise ValueError("the model returned NaN or inf logits (ONNX Runtime)")
+        return torch.from_numpy(tokens[:size])
