@@ -139,7 +139,10 @@ assert all(bool(e["success"]) for e in recorded.values())
 # that put the pinch site (between the fingers) at a goal at most 5 cm away, hand pointing down and turned to the
 # brick, and commands the arm's joint velocities towards that solution $q^\star_t$:
 #
-# $$\dot q_t = \mathrm{clip}\big(k\,(q^\star_t - q_t),\; -\dot q_{\max},\; \dot q_{\max}\big), \qquad k = 8\ \mathrm{s}^{-1}.$$
+# $$v_t = k\,(q^\star_t - q_t), \qquad \dot q_t = \frac{v_t}{\max\big(1, \max_j v_{t,j} / \dot q_{\max,j}\big)}, \qquad k = 8\ \mathrm{s}^{-1}$$
+#
+# (the ratio taken against the limit on the side $v_{t,j}$ points to): the whole vector is scaled into the
+# actuators' range, so the hand keeps its direction when one joint is at its speed limit.
 #
 # The phases: above the brick, down, close the fingers, then lift, or carry and lower onto the pedestal, open.
 # Demonstrations add DART noise to the six arm joint velocities (never to the fingers) and record the clean
@@ -153,8 +156,9 @@ for name, row in check["tasks"].items():
 assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in check["tasks"].values())
 
 # %% [markdown]
-# Placing is the hard one: a finger lands on the pedestal beside the brick, or the brick slips out of the
-# three fingers while it is carried. The policy is trained on the successful demonstrations only.
+# Placing is the hard one: the arm stops against the pedestal before the grasp (the expert then tries the
+# other of the two hand turns that grasp the brick), or the brick slips out of the three fingers while it is
+# carried. The policy is trained on the successful demonstrations only.
 #
 # ## Step 4 · What the actions look like now
 #

@@ -153,15 +153,17 @@ class DmcExpert:
 
     Every step solves inverse kinematics for a pinch-site goal (hand pointing down, turned to the
     brick's yaw) at most 5 cm from where the hand is, and commands the arm joints' velocities
-    towards the solution (clipped to the actuators' range). Fingers open at -5 and close at +5.
-    A brick that drops out of the hand is grasped again.
+    towards the solution (scaled as a whole into the actuators' range). Fingers open at -5 and close at +5.
+    A brick that drops out of the hand is grasped again. An arm that stops short of its goal (it
+    rests against the pedestal or the brick) takes the other of the two turns that grasp the brick.
     """
 
     GRASP_Z = 0.012          # pinch site above the brick's base when grasping (mid-height of a Duplo)
     REST_Z = 0.02            # the held brick's base above the target site when it is let go
     GAIN, MAX_STEP = 8.0, 0.05
-    CARRY_STEP = 0.01        # the held brick moves in smaller steps (a fast swing shakes it loose)
+    CARRY_STEP = 0.015       # the held brick moves in smaller steps (a fast swing shakes it loose)
     AIM_TOLERANCE = 0.1      # rad: the hand turned to the brick before it goes down
+    STUCK_STEPS, STUCK_M = 15, 0.002   # the pinch site moved less than this over that many steps: stuck
 
     def __init__(self, env: DmcEnvironment) -> None:
         self.task = env.task
@@ -176,6 +178,8 @@ class DmcExpert:
         self.quat = np.array(workspaces.DOWN_QUATERNION)
         self.anchor = np.zeros(3)
         self.aim_pending = True               # turn the hand to the brick when an approach starts
+        self.other_turn = self.quat
+        self.recent: list[np.ndarray] = []    # the pinch site's last STUCK_STEPS positions
 
     # dm_control's tasks keep their props and targets in private attributes; the expert reads them
     # (privileged state), the policy never does
@@ -195,7 +199,9 @@ class DmcExpert:
         yaw = transformations.quat_to_euler(self._prop(physics)[1])[2]
         turns = [transformations.quat_mul(transformations.euler_to_quat([0, 0, yaw + turn]),
                                           np.array(workspaces.DOWN_QUATERNION)) for turn in (0.0, np.pi)]
-        self.quat = max(turns, key=lambda q: self._clearance(physics, q)) if self.plan == "place" else turns[0]
+        if self.plan == "place" and self._clearance(physics, turns[1]) > self._clearance(physics, turns[0]):
+            turns.reverse()
+        self.quat, self.other_turn = turns
 
     def _clearance(self, physics, quat: np.ndarray) -> float:
         """Horizontal distance (m) from the pedestal's axis to the nearest body of the hand, with the
@@ -224,11 +230,23 @@ class DmcExpert:
         solution = inverse_kinematics.qpos_from_site_pose(physics, self.site, target_pos=goal, target_quat=quat,
                                                           joint_names=self.joints, max_steps=50)
         qpos = physics.bind(self.task.arm.joints).qpos
-        return np.clip(self.GAIN * (solution.qpos[self.qpos_index] - qpos), self.low[:6], self.high[:6])
+        velocity = self.GAIN * (solution.qpos[self.qpos_index] - qpos)
+        # scaled as a whole into the actuators' range, not clipped per joint: clipping one joint
+        # would turn the motion off its direction (near a singularity the arm then drifts away)
+        return velocity / max(1.0, float(np.max(velocity / np.where(velocity > 0, self.high[:6], self.low[:6]))))
 
     def _go(self, phase: str) -> None:
         self.phase, self.since = phase, self.steps
         self.aim_pending |= phase == "above"
+        self.recent.clear()
+
+    def _unstick(self, tcp: np.ndarray, goal: np.ndarray) -> None:
+        """Take the other turn if the pinch site, still more than 1 cm from ``goal``, has stopped."""
+        self.recent = [*self.recent[-(self.STUCK_STEPS - 1):], tcp]
+        if (len(self.recent) == self.STUCK_STEPS and np.linalg.norm(goal - tcp) > 0.01
+                and np.linalg.norm(self.recent[0] - tcp) < self.STUCK_M):
+            self.quat, self.other_turn = self.other_turn, self.quat
+            self.recent.clear()
 
     def act(self, physics) -> np.ndarray:
         """The next action: 6 joint velocities, 3 finger velocities."""
@@ -279,6 +297,8 @@ class DmcExpert:
                 self._go("away")
         if self.phase == "away":
             goal = self._target(physics) + [0, 0, 0.25]
+        if self.phase in ("above", "down"):
+            self._unstick(tcp, goal)
         return np.concatenate([self._arm(physics, goal, self.quat, max_step), np.full(3, fingers)])
 
 
