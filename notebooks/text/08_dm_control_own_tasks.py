@@ -73,8 +73,10 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 #
 # `dmc/reach_site`: bring the hand to a red target sphere. `dmc/lift_brick`: lift a Duplo brick. `dmc/place_brick`:
 # put the brick on the one standing on a pedestal. Each is dm_control's own `*_vision` task, built by its own
-# constructor: the arena, the arm, the props, the `front_close` camera and the reward are dm_control's, passed
-# through unchanged. What the course adds is an instruction per task and a `proprio` vector.
+# constructor: the arena, the arm, the props, the `front_close` camera and the reward are dm_control's, and the
+# reward is passed through unchanged. The course renders without the light's shadow, the floor's reflection and
+# multisampling, which is faster on a CPU and changes nothing the reward reads (it reads the state). It adds an
+# instruction per task, a `proprio` vector, and a success test (Step 2).
 #
 # What a policy sees and does differs from LIBERO-mini. That difference is a property of the suite,
 # `envs.interface(name)`, which collection, training and evaluation read instead of assuming the gantry's.
@@ -96,17 +98,23 @@ assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front",)
 # %% [markdown]
 # The action is dm_control's: six arm joint velocities (rad/s, at most 0.63 or 0.84) and three finger
 # velocities (closing at +5), every 0.04 s, for 10 s (250 steps). There is no end-effector command: to move the
-# hand 1 cm to the left, every joint of the arm moves. The policy uses dm_control's camera at 80 x 80 (its 84 is
-# not a multiple of the lite VLM's 16-pixel grid cells), rendered, not resized.
+# hand 1 cm to the left, every joint of the arm moves. The policy uses dm_control's camera at 80 x 80, rendered,
+# not resized: the lite VLM's encoder needs a side that is a multiple of 16 (three stride-2 convolutions, then a
+# 2 x 2 grid of cells), and 84 is not.
 #
 # ## Step 2 · From a reward to success
 #
 # dm_control gives a reward in [0, 1] at every step and no success test. The course defines one:
 # **the reward at least 0.9 for 10 consecutive steps**, at which the episode ends (as LIBERO-mini's end on
 # success). For `place_brick` that means the brick held within 5 cm of its target on the pedestal. Beside the
-# success rate the course reports the *episode return*, the sum of the rewards, as dm_control users do.
+# success rate the course reports the *episode return*, the sum of the rewards, as dm_control users report one.
+# It is not dm_control's 250-step return: an episode that succeeds ends early, and a failed one can still collect
+# reward (place's reward pays partly for a brick that is close but not in place).
 #
-# The expert (next step) recorded as a demonstration: its reward per step, and where success is declared.
+# Below, one demonstration each of reach and lift, recorded by the expert of Step 3 (with the demonstrations'
+# small DART noise, `noise=0.1`, also Step 3), and the reward at every step. The reward reads the state, so the
+# recorded states are replayed in a fresh environment of the same layout (reseeded: the target's position
+# comes from the layout). Each curve ends where success is declared: the tenth step in a row at 0.9 or more.
 
 # %%
 recorded = {}
@@ -136,12 +144,15 @@ assert all(bool(e["success"]) for e in recorded.values())
 #
 # The demonstrations come from a scripted expert that reads the state (where the brick is): a *privileged*
 # expert, which the policy never sees. Each step it asks `dm_control.utils.inverse_kinematics` for joint angles
-# that put the pinch site (between the fingers) at a goal at most 5 cm away, hand pointing down and turned to the
-# brick, and commands the arm's joint velocities towards that solution $q^\star_t$:
+# that put the pinch site (between the fingers) at a goal at most 5 cm away (for lift and place also with the
+# hand pointing down and turned to the brick; reach sets no orientation), and commands the arm's joint
+# velocities towards that solution. With $q_t$ the arm's six joint angles now and $q^\star_t$ the solution, the
+# action $a_t$ is
 #
-# $$v_t = k\,(q^\star_t - q_t), \qquad \dot q_t = \frac{v_t}{\max\big(1, \max_j v_{t,j} / \dot q_{\max,j}\big)}, \qquad k = 8\ \mathrm{s}^{-1}$$
+# $$v_t = k\,(q^\star_t - q_t), \qquad a_t = \frac{v_t}{\max\big(1,\ \max_j v_{t,j} / \ell_j\big)}, \qquad k = 8\ \mathrm{s}^{-1},$$
 #
-# (the ratio taken against the limit on the side $v_{t,j}$ points to): the whole vector is scaled into the
+# where $\ell_j$ is joint $j$'s velocity limit on the side $v_{t,j}$ points to (the actuator's upper bound if
+# $v_{t,j} > 0$, its lower bound if not, so the ratio is positive). The whole vector is scaled into the
 # actuators' range, so the hand keeps its direction when one joint is at its speed limit.
 #
 # The phases: above the brick, down, close the fingers, then lift, or carry and lower onto the pedestal, open.
@@ -160,7 +171,7 @@ assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in c
 # other of the two hand turns that grasp the brick), or the brick slips out of the three fingers while it is
 # carried. The policy is trained on the successful demonstrations only.
 #
-# ## Step 4 · What the actions look like now
+# ## Step 4 · What the actions look like
 #
 # The same tokenizer quantises each normalised dimension into 256 bins, so a joint velocity comes back within
 # half a bin of itself (notebook 01's bound). The lift demonstration's nine dimensions over time: the arm joints
@@ -212,11 +223,12 @@ assert policy.cameras == ("front",) and policy.normalizer.dim == 9
 # `python -m tsmask_lite.evaluate --checkpoint data/checkpoints/dmc/policy.safetensors` evaluates on held-out
 # layouts, 50 per task; its table is read here (the command is in RESULTS.md).
 #
-# **What it shows.** The policy does not solve these tasks: it is far below its expert (Step 3) on all three.
-# The pipeline carried over; the recipe did not. A reach demonstration is only about 26 steps long, so 100 of
-# them are few frames, and the policy often nears the target and drifts away; on lift it never raises the
-# brick. More demonstrations, a longer run and decoding chosen on validation layouts are the next things to
-# try. Say so when a method does not transfer: that is a result too.
+# **What it shows.** The policy does not solve these tasks: it is far below an expert on all three (its
+# demonstrations came from an earlier version of Step 3's expert, which lifted on 92% of layouts and placed on
+# 62%). The pipeline carried over; the recipe did not. A reach demonstration is only about 26 steps long, so
+# 100 of them are few frames, and the policy often nears the target and drifts away; on lift it raises the brick
+# in 1 of 50 episodes. More demonstrations, a longer run and decoding chosen on validation layouts are what
+# the recipe lacks. Say so when a method does not transfer: that is a result too.
 
 # %%
 table = json.loads((RESULTS / "dmc_table.json").read_text())

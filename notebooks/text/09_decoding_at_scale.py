@@ -16,7 +16,8 @@
 # %% [markdown]
 # # 09 · Where parallel decoding wins: from course scale to paper scale
 #
-# ReMask decodes a chunk in I = 8 passes over all T x D = 32 tokens; an autoregressive head needs 32 passes of one
+# ReMask decodes a chunk in I = 8 iterations over all T x D = 32 tokens, 7 expert passes (the first iteration
+# keeps no token, so the second reuses its logits: notebook 04); an autoregressive head needs 32 passes of one
 # token each. The paper's speed argument is that a pass over 32 tokens costs about what a pass over one costs. On
 # the course's 607k-parameter model on a CPU, ReMask is only about 2x faster. This notebook shows why, and when
 # the paper's regime holds, with a cost model whose constants you measure on your own machine.
@@ -30,7 +31,7 @@
 # 5. what the model predicts for a GPU, where the paper's argument is made.
 #
 # **Time:** about 20 s (fast mode takes fewer timing repeats; the seven-minute scale bench is read from
-# `data/results/bench/scales.json`). **Needs:** notebook 04 (ReMask) and 07 (the heads).
+# `data/results/bench/scales.json`). **Needs:** notebook 04 (ReMask) and 07 (the three heads compared).
 #
 # **In the paper:** "Training and Inference": ReMask refines all tokens in parallel over I iterations.
 # The code: `tsmask_lite/utils/cost_model.py`, `tsmask_lite/experiments/scales.py`,
@@ -63,20 +64,23 @@ print(f"fast mode: {FAST}, torch threads: {torch.get_num_threads()}")
 # %% [markdown]
 # ## Step 1 · What a pass costs
 #
-# Every aten operation of a pass does some work and pays a fixed price for being an operation at all (dispatch,
-# allocation); every `nn.Module` call adds Python of its own. A matrix product's work is the slower of its
-# arithmetic, $F$ FLOPs at rate $P$, and reading its $W$ bytes of weights at bandwidth $B$; element-wise work costs
-# per element written, $E\,c_\text{elem}$:
+# An *operation* here is one call into aten, torch's kernel library. Every operation of a pass does some work and
+# pays a fixed price for being an operation at all (dispatch, allocation); every `nn.Module` call adds Python of
+# its own. A matrix product's work is the slower of its arithmetic, $F$ FLOPs at rate $P$, and reading its $W$
+# bytes of weights at bandwidth $B$; a convolution's likewise, at its own rate $P_\text{conv}$; element-wise work
+# costs per element written, $E\,c_\text{elem}$. Summed over the operations $o$ of the pass, with $N_\text{ops}$
+# operations and $N_\text{modules}$ module calls in all:
 #
-# $$ t_\text{pass} = \sum_{\text{products}} \max\!\Big(\frac{F_o}{P(m_o)}, \frac{W_o}{B}\Big)
-#    + \sum_{\text{others}} E_o\,c_\text{elem} + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
+# $$ t_\text{pass} = \sum_{o\,\in\,\text{products}} \max\!\Big(\frac{F_o}{P(m_o)}, \frac{W_o}{B}\Big)
+#    + \sum_{o\,\in\,\text{convolutions}} \max\!\Big(\frac{F_o}{P_\text{conv}}, \frac{W_o}{B}\Big)
+#    + \sum_{o\,\in\,\text{others}} E_o\,c_\text{elem} + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
 #
 # A product with few rows $m$ (a pass over 32 tokens has 32) runs below the peak rate, so $P$ depends on $m$.
 # Whichever term of the max is larger names the regime: *bandwidth-bound* when reading the weights takes longer,
-# *compute-bound* when the arithmetic does. A float32 weight is 4 bytes and each token does 2 FLOPs with it. So a
-# one-token pass does 0.5 FLOPs per byte read, and a 32-token pass 16. A machine whose rate is $k$ FLOPs per byte
-# of bandwidth is bandwidth-bound below $k$ and compute-bound above it. `measure_host` measures the constants on
-# your machine (an "operation" is one call into torch's kernel library, aten).
+# *compute-bound* when the arithmetic does. What decides is the *arithmetic intensity*, FLOPs per byte read. A
+# float32 weight is 4 bytes and each token does 2 FLOPs with it, so a one-token pass does 0.5 FLOPs per byte and a
+# 32-token pass 16. A machine whose balance $P / B$ is $k$ FLOPs per byte is bandwidth-bound at intensities below
+# $k$ and compute-bound above it. `measure_host` measures the constants on your machine.
 
 # %%
 host = measure_host(threads=1, repeats=20)         # about 3 s; the same in fast mode (fewer repeats are too noisy)
@@ -98,31 +102,34 @@ assert rates[-1] > rates[0] and host.bandwidth > 1e9 and host.op_overhead_s > 0
 # ## Step 2 · The course's passes are all overhead
 #
 # `profile` runs a callable once under a `TorchDispatchMode` (a hook that sees every aten operation) and counts
-# the operations, their FLOPs, the weight bytes they read and the module calls. Here: one chunk of the shipped
-# policy, decoded three ways. PyTorch's fused fast path for the VLM's layers is off, as in the scale bench, so
-# the profile sees every operation that runs.
+# the operations, their FLOPs, the weight bytes they read and the module calls. Here: one chunk decoded three
+# ways on the shipped policy's VLM: by its ReMask expert, and by an autoregressive and a regression head of the
+# course's size with fresh weights (`scales.decoders`; latency does not depend on the weights). Decoding is greedy
+# in all three. PyTorch's fused fast path for the VLM's layers is off, as in the scale bench, so the profile sees
+# every operation that runs.
 
 # %%
-torch.backends.mha.set_fastpath_enabled(False)
+torch.backends.mha.set_fastpath_enabled(False)      # for this notebook (the scale bench: utils.runtime.layers_op_by_op)
 policy, _ = TSMaskPolicy.load(SHIPPED)
 fns, modules = decoders(policy.model, policy.num_iters)
 obs = random_observation(policy.model.backbone.config)
 counts = {name: profile(lambda fn=fn: fn(obs), modules) for name, fn in fns.items()}
 with torch.inference_mode():
-    timed = interleaved_median_ms({n: lambda fn=fn: fn(obs) for n, fn in fns.items()}, 5 if FAST else 20, 2, 1)
+    timed = interleaved_median_ms({n: lambda fn=fn: fn(obs) for n, fn in fns.items()},
+                                  5 if FAST else 20, 2, 1)      # rounds, warm-up calls, threads
 print(f"{'decoder':14s} {'ops':>6s} {'modules':>8s} {'MFLOP':>7s} {'measured ms':>12s} {'predicted ms':>13s} "
       f"{'overhead share':>15s}")
 for name, p in counts.items():
     overhead = p.ops * host.op_overhead_s + p.module_calls * host.module_overhead_s
     print(f"{name:14s} {p.ops:6d} {p.module_calls:8d} {p.flops / 1e6:7.1f} {timed[name]['median']:12.2f} "
           f"{1e3 * p.predict_s(host):13.2f} {overhead / p.predict_s(host):15.0%}")
-assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token passes against 8 full ones
+assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token passes against 7 full ones
 
 # %% [markdown]
 # At width 64 a pass's arithmetic takes microseconds; its hundreds of operations take milliseconds. So ReMask's
 # passes over 32 tokens cost about as much as one-token passes. The autoregressive head runs about 3 times as
-# many operations as ReMask, and takes about 2 times as long, not 4. The gap between 3 and 2: ReMask's operations
-# work on 32-token tensors (sampling over 256 bins for each), so each costs more than a one-token one.
+# many operations as ReMask, and takes about 2 times as long, not 3. The gap between 3 and 2: ReMask's operations
+# work on 32-token tensors (a softmax and arg-max over 256 bins for each), so each costs more than a one-token one.
 #
 # ## Step 3 · From the course's size to the paper's
 #
@@ -174,11 +181,12 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 # The model under-predicts more often than not: element-wise work and small convolutions are priced coarsely.
 #
 # On one thread ReMask's advantage *shrinks* as the model grows: 2x at the course's size, about 1.3x at the paper's
-# shape. The reason is the machine's balance, about 4 FLOPs per byte (Step 1). A 32-token pass does 16, so here it
-# is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it saves
-# little. At batch 10 it is worse: ReMask does 7 times the autoregressive head's arithmetic (7 passes over 32
-# tokens against 32 over one), and once both are compute-bound, the arithmetic decides. The autoregressive head is faster there at
-# every Qwen size on one thread.
+# shape. The reason is the reference machine's balance, about 4 FLOPs per byte (the JSON's `hosts`; yours is
+# printed in Step 1). A 32-token pass does 16, so there it is compute-bound: at the paper's shape each of ReMask's
+# 7 passes costs about 3 one-token passes, so it saves little. At batch 10 it is worse. Ten one-token passes side
+# by side do 5 FLOPs per byte, so the autoregressive head becomes compute-bound too; then the arithmetic decides,
+# and ReMask does 7 times as much of it (7 passes over 32 tokens against 32 over one). The autoregressive head is
+# faster there at every Qwen size on one thread.
 
 # %% [markdown]
 # ## Step 4 · What the GPU regime looks like
@@ -194,7 +202,7 @@ gpus = {name: gpu_constants(name, host) for name in GPU_SPECS}
 for name, p in counts.items():
     priced = "   ".join(f"{g}: {1e3 * p.predict_s(c):6.2f} ms" for g, c in gpus.items())
     print(f"course {name:14s} this CPU: {1e3 * p.predict_s(host):6.2f} ms   {priced}")
-print(json.dumps(bench["crossover"], indent=1))     # the first scale reaching 3x at batch 1 (null: none), the best
+print(json.dumps(bench["crossover"], indent=1))     # per machine: the first scale at 3x at batch 1 (null: none), the largest ratio
 assert all(p.predict_s(c) > 0 for p in counts.values() for c in gpus.values())
 
 # %% [markdown]

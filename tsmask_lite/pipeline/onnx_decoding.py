@@ -92,8 +92,8 @@ def _attention_products(query: torch.Tensor, key: torch.Tensor, value: torch.Ten
 def _attention_as_products() -> Iterator[None]:
     """While exporting, attention as its three products: the exporter's own translation of
     ``scaled_dot_product_attention`` adds guards for rows with every key masked (none here: an action
-    token always sees its grid, a VLM token the image tokens), about 180 more graph nodes per chunk,
-    which made it 10% slower in ONNX Runtime."""
+    token always sees its grid, a VLM token the image tokens): about 180 more graph nodes per chunk and
+    about 10% more time in ONNX Runtime."""
     original = F.scaled_dot_product_attention
     F.scaled_dot_product_attention = _attention_products
     try:

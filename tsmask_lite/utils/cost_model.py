@@ -21,9 +21,10 @@ layers for $c_\text{module}$ (its time less its operations' share). ``profile`` 
 any callable by running it once under a ``TorchDispatchMode``.
 
 At the course's size a pass is almost all overhead, so seven ReMask passes over 32 tokens cost about
-seven one-token passes; at the paper's size a one-token pass is bound by $W/B$ and a 32-token pass
-costs about what one token costs, the regime of the paper's speed argument (Sec. "Training and
-Inference"). ``GPU_SPECS`` holds a GPU's constants from its data sheet (not measured here) to
+seven one-token passes. On a GPU at the paper's size a one-token pass is bound by $W/B$ and a
+32-token pass costs about what one token costs, the regime of the paper's speed argument (Sec.
+"Training and Inference"); on a CPU, whose balance is a few FLOPs per byte, a 32-token pass is
+compute-bound instead (notebook 09). ``GPU_SPECS`` holds a GPU's constants from its data sheet (not measured here) to
 predict that regime.
 """
 
