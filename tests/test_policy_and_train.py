@@ -257,6 +257,7 @@ def test_the_recipe_tables_levers_get_their_own_runs_and_its_base_is_the_2d_run(
     assert names["base"] == run_name(base.override(**TABLES["masks"]["2d"], seed=2)) == "2d_lam0.5_aligned_sigma1.5_seed2"
     assert names["ema"] == "2d_lam0.5_aligned_sigma1.5_ema0.999_seed2"
     assert names["unroll_fill"] == "2d_lam0.5_aligned_sigma1.5_fill_seed2"
+    assert names["second_stage"] == "2d_lam0.5_aligned_sigma1.5_stage3_seed2"
     assert base.override(**TABLES["recipe"]["ema"]).optim.ema_decay == 0.999 and REFERENCE["recipe"] == "base"
 
 
@@ -335,6 +336,31 @@ def test_task_weights_draw_windows_in_proportion_and_reject_bad_entries(tmp_path
         WindowSampler(train_set, "goal/no_such_task=2")
     with pytest.raises(ValueError, match="task_weights entry"):
         tiny_config(tmp_path, task_weights="x=0").validate()
+
+
+def test_the_second_stage_approach_runs_from_the_first_release_to_the_next_grasp(tmp_path):
+    from tsmask_lite.pipeline.train import WindowSampler, split_datasets
+
+    train_set, _ = split_datasets(tiny_config(tmp_path))
+    approach = train_set.second_stage_approach()
+    for entry, episode, first in zip(train_set.entries, train_set.episodes, train_set.firsts):
+        mine = approach[first:first + len(episode["actions"])]
+        on = episode["actions"][:, -1] > 0
+        if not entry["task"].startswith("long/"):
+            assert not mine.any()
+            continue
+        steps = np.flatnonzero(mine)
+        assert steps.size and not on[steps].any()                     # suction off throughout
+        assert on[steps[0] - 1] and not (on[:steps[0] - 1] & ~on[1:steps[0]]).any()   # the first release ...
+        assert steps[-1] + 1 == len(on) or on[steps[-1] + 1]          # ... and ends at the next grasp
+        assert np.all(np.diff(steps) == 1)                            # one stretch
+    generator = torch.Generator().manual_seed(0)
+    drawn = WindowSampler(train_set, "", second_stage_weight=3.0)(20000, generator).numpy()
+    share = approach.mean()
+    expected = 3 * share / (3 * share + 1 - share)
+    assert abs(approach[drawn].mean() - expected) < 0.02 and 0 < share < expected
+    with pytest.raises(ValueError, match="second_stage_weight must be a positive number"):
+        tiny_config(tmp_path, second_stage_weight=0.0).validate()
 
 
 def test_torchrun_two_processes_stay_in_sync(tmp_path):

@@ -4,8 +4,9 @@
 ``--table unroll`` (Table IV: lambda in {0, 0.5, 1}), ``--table bridge`` (layer-aligned against
 last-layer-only conditioning, which the paper does not show) and ``--table targets`` (this course's
 Gaussian neighbour-bin targets against the paper's plain one-hot cross-entropy) and ``--table recipe``
-(levers for a steadier recipe against the base recipe: an EMA of the weights, decay 0.999, and a
-step-unroll pass that always back-fills at least one token). The base recipe is
+(levers for a steadier recipe against the base recipe: an EMA of the weights, decay 0.999; a
+step-unroll pass that always back-fills at least one token; and the long tasks' windows from the first
+release to the next grasp sampled 3 times as often, ``DemonstrationDataset.second_stage_approach``). The base recipe is
 ``TrainConfig``'s defaults, or the ``"train"`` section of ``--config FILE`` (for example
 ``configs/policy.json``), with ``--steps`` and ``--batch-size`` replacing its budget. Each variant is trained with the same
 reduced budget (``--steps``, ``--batch-size``) for every ``--seeds`` value into
@@ -46,8 +47,9 @@ TABLES = {
     "bridge": {"layer_aligned": {"layer_aligned": True}, "last_layer": {"layer_aligned": False}},
     "targets": {"neighbour_bins": {"bin_sigma": 1.5}, "one_hot": {"bin_sigma": 0.0}},
     # levers for a steadier recipe, each against the base recipe as it is: an EMA of the weights, an unroll
-    # pass that back-fills at least one token
-    "recipe": {"base": {}, "ema": {"ema_decay": 0.999}, "unroll_fill": {"unroll_fill_at_least_one": True}},
+    # pass that back-fills at least one token, the long tasks' turn to their second cube sampled 3x as often
+    "recipe": {"base": {}, "ema": {"ema_decay": 0.999}, "unroll_fill": {"unroll_fill_at_least_one": True},
+               "second_stage": {"second_stage_weight": 3.0}},
 }
 # the reference variant of each table (the paper's method): closed-loop differences are taken from it
 REFERENCE = {"masks": "2d", "unroll": "lambda_0.5", "bridge": "layer_aligned", "targets": "neighbour_bins",
@@ -87,7 +89,8 @@ def run_name(config: TrainConfig) -> str:
     the same); the recipe levers are named only when they are on."""
     bridge = "aligned" if config.model.layer_aligned else "lastlayer"
     levers = (f"_ema{config.optim.ema_decay:g}" if config.optim.ema_decay else "") + \
-             ("_fill" if config.loss.unroll_fill_at_least_one else "")
+             ("_fill" if config.loss.unroll_fill_at_least_one else "") + \
+             (f"_stage{config.data.second_stage_weight:g}" if config.data.second_stage_weight != 1 else "")
     return (f"{config.loss.mask_scheme}_lam{config.loss.lam:g}_{bridge}_sigma{config.loss.bin_sigma:g}{levers}"
             f"_seed{config.seed}")
 

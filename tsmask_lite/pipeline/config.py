@@ -56,6 +56,7 @@ class DataConfig:
     path: str = field(default="data/cache/demos", metadata={"flag": "data"})
     tasks: str = ""                   # comma-separated task names to train on (empty: every task)
     task_weights: str = ""            # "task=w,...": sample that task's windows w times as often (others 1)
+    second_stage_weight: float = 1.0  # long tasks: windows from the first release to the next grasp, this often
     augment_shift: int = 4            # random shift of up to this many pixels (pad and crop)
     val_episodes_per_task: int = 2    # the first N episodes of each task are held out
     val_windows: int = 512
@@ -184,6 +185,8 @@ class TrainConfig:
         if self.model.head not in HEADS:
             raise ValueError(f"head must be one of {', '.join(HEADS)}, got {self.model.head!r}")
         parse_task_weights(self.data.task_weights)
+        if not (math.isfinite(self.data.second_stage_weight) and self.data.second_stage_weight > 0):
+            raise ValueError(f"second_stage_weight must be a positive number, got {self.data.second_stage_weight}")
         if parse_dims(self.model.binary_dims) and self.model.head != "regression":
             raise ValueError(f"binary_dims belong to the regression head, not the {self.model.head} head")
         if self.model.head != "tsmask" and (self.loss.aux_weight > 0 or self.model.aq_summary):

@@ -108,7 +108,7 @@ class DemonstrationDataset(torch.utils.data.Dataset):
                                  f"the manifest says {self.cameras}")
         lengths = np.array([len(ep["actions"]) for ep in self.episodes])
         self.episode_of = np.repeat(np.arange(len(lengths)), lengths)
-        firsts = np.cumsum(lengths) - lengths                                # first frame of each episode
+        self.firsts = firsts = np.cumsum(lengths) - lengths                  # first frame of each episode
         self.start = np.repeat(firsts, lengths)                              # first frame of each frame's episode
         self.end = self.start + lengths[self.episode_of]                     # one past its last frame
         self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in (*self.cameras, "proprio")}
@@ -147,9 +147,26 @@ class DemonstrationDataset(torch.utils.data.Dataset):
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.batch([item]).items()}
 
-    def window_weights(self, task_weights: Mapping[str, float]) -> np.ndarray:
+    def second_stage_approach(self) -> np.ndarray:
+        """True at the frames of each two-stage (``long/``) episode from its first release (the suction
+        command, the action's last dimension, going from on to off) to the next grasp: where the policy
+        must see in the scene that the first stage is done and turn to the second cube."""
+        approach = np.zeros(len(self), dtype=bool)
+        for entry, episode, first in zip(self.entries, self.episodes, self.firsts):
+            if not entry["task"].startswith("long/"):
+                continue
+            on = episode["actions"][:, -1] > 0
+            releases = np.flatnonzero(on[:-1] & ~on[1:]) + 1               # the first step with suction off
+            if releases.size:
+                grasps = np.flatnonzero(on[releases[0]:])
+                end = releases[0] + (grasps[0] if grasps.size else len(on) - releases[0])
+                approach[first + releases[0]:first + end] = True
+        return approach
+
+    def window_weights(self, task_weights: Mapping[str, float], second_stage_weight: float = 1.0) -> np.ndarray:
         """Sampling weight of every window: its task's weight in ``task_weights`` (1 for a task not
-        named there); a name that is not one of this dataset's tasks is an error."""
+        named there), times ``second_stage_weight`` for a window starting in ``second_stage_approach``;
+        a name that is not one of this dataset's tasks is an error."""
         tasks = [e["task"] for e in self.entries]
         unknown = sorted(set(task_weights) - set(tasks))
         if unknown:
@@ -157,8 +174,12 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         bad = {k: w for k, w in task_weights.items() if not (np.isfinite(w) and w > 0)}
         if bad:
             raise ValueError(f"task weights must be positive numbers, got {bad}")
+        if not (np.isfinite(second_stage_weight) and second_stage_weight > 0):
+            raise ValueError(f"second_stage_weight must be a positive number, got {second_stage_weight}")
         per_episode = np.array([task_weights.get(t, 1.0) for t in tasks], dtype=np.float64)
-        return per_episode[self.episode_of]
+        weights = per_episode[self.episode_of]
+        return weights * np.where(self.second_stage_approach(), second_stage_weight, 1.0) \
+            if second_stage_weight != 1 else weights
 
     def proprio_statistics(self, floor: float = 1e-3) -> tuple[list[float], list[float]]:
         """Per-dimension mean and standard deviation (at least ``floor``) of the proprioception,

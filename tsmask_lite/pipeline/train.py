@@ -66,14 +66,16 @@ from tsmask_lite.vlm import LiteVLM, VLMConfig
 
 class WindowSampler:
     """Draws the training windows of each step: uniformly, or in proportion to
-    ``DemonstrationDataset.window_weights`` when ``task_weights`` names some tasks (a course-scale
-    addition: the paper samples its data as it comes). Uniform sampling draws exactly what it did
-    before the option existed, so older runs resume and reproduce."""
+    ``DemonstrationDataset.window_weights`` when ``task_weights`` names some tasks or
+    ``second_stage_weight`` is not 1 (course-scale additions: the paper samples its data as it
+    comes). Uniform sampling draws exactly what it did before the options existed, so older runs
+    resume and reproduce."""
 
-    def __init__(self, dataset: DemonstrationDataset, task_weights: str) -> None:
+    def __init__(self, dataset: DemonstrationDataset, task_weights: str, second_stage_weight: float = 1.0) -> None:
         weights = parse_task_weights(task_weights)
         self.size = len(dataset)
-        self.cumulative = torch.from_numpy(np.cumsum(dataset.window_weights(weights))) if weights else None
+        self.cumulative = (torch.from_numpy(np.cumsum(dataset.window_weights(weights, second_stage_weight)))
+                           if weights or second_stage_weight != 1 else None)
 
     def __call__(self, n: int, generator: torch.Generator) -> torch.Tensor:
         if self.cumulative is None:
@@ -371,7 +373,7 @@ def _set_up(config: TrainConfig) -> _Run:
     local = generator if world == 1 else torch.Generator().manual_seed(config.seed * 1000 + rank + 1)
     average = WeightAverage(model, config.optim.ema_decay) if config.optim.ema_decay > 0 else None
     return _Run(config, rank, world, device, train_set, val_set, policy, runner,
-                WindowSampler(train_set, config.data.task_weights), make_optimizer(model, config), generator, local,
+                WindowSampler(train_set, config.data.task_weights, config.data.second_stage_weight), make_optimizer(model, config), generator, local,
                 average)
 
 
