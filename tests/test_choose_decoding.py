@@ -1,0 +1,78 @@
+"""Choosing decoding settings on the validation layouts: the grid, the score, the choice, resuming."""
+
+import pytest
+
+import tsmask_lite.experiments.choose_decoding as chooser
+from tsmask_lite.envs import list_tasks
+from tsmask_lite.pipeline.evaluate import evaluation_seed
+
+HEADER = {"execute": 4, "num_iters": 8, "greedy": False, "temperature": 1.6}
+
+
+def test_the_grid_keeps_the_headers_values_and_runs_greedy_once():
+    grid = chooser.settings_grid(HEADER, execute=[1, 2], decode=["sample", "greedy"], temperature=[1.0, 2.0])
+    assert len(grid) == 2 * (2 + 1)
+    assert {"execute": 1, "num_iters": 8, "greedy": True, "temperature": 1.0} in grid
+    assert all(s["num_iters"] == 8 for s in grid)
+    assert chooser.settings_grid(HEADER) == [HEADER]
+    assert chooser.setting_name(grid[0]) == "temperature_1_execute_1_iters_8"
+
+
+def fake_run(tasks, episodes, seed, failed_for):
+    """An evaluate summary whose failures per task come from ``failed_for(task, episode index)``."""
+    all_tasks = list_tasks()
+    failed = {t: [evaluation_seed(seed, all_tasks.index(t), e) for e in range(episodes) if failed_for(t, e)]
+              for t in tasks}
+    rates = {t: 1 - len(f) / episodes for t, f in failed.items()}
+    return {"failed_seeds": failed, "episodes_per_task": episodes, "seed": seed, "tasks": rates,
+            "average_success": sum(rates.values()) / len(rates), "episodes": episodes * len(tasks)}
+
+
+def test_the_score_counts_distinct_validation_episodes_and_the_best_setting_is_chosen(tmp_path, monkeypatch):
+    checkpoint = tmp_path / "policy.safetensors"
+    checkpoint.write_bytes(b"weights one")
+    tasks = list_tasks("spatial") + list_tasks("goal") + list_tasks("long")
+    monkeypatch.setattr(chooser, "trained_tasks", lambda _: tasks)
+    calls = []
+
+    def fake_evaluate(ckpt, run_tasks, episodes, seed, parallel, workers, decoding, progress):
+        calls.append((tuple(run_tasks), episodes, seed, decoding["execute"]))
+        # execute 2 fails only the last layout of each long task; execute 1 every odd layout everywhere
+        if decoding["execute"] == 2:
+            return fake_run(run_tasks, episodes, seed, lambda t, e: t.startswith("long/") and e == episodes - 1)
+        return fake_run(run_tasks, episodes, seed, lambda t, e: e % 2 == 1)
+
+    monkeypatch.setattr(chooser, "evaluate", fake_evaluate)
+    grid = chooser.settings_grid(HEADER, execute=[1, 2])
+    result = chooser.choose(checkpoint, grid, tmp_path / "runs", progress=False)
+    weak = [t for t in chooser.WEAK_TASKS if t in tasks]
+    assert {c[:3] for c in calls} == {(tuple(tasks), 10, 1000), (tuple(weak), 20, 1000)}
+    rows = {r["setting"]["execute"]: r for r in result["rows"]}
+    total = 10 * (len(tasks) - len(weak)) + 20 * len(weak)
+    assert rows[2]["of"] == rows[1]["of"] == total
+    # the weak set's episodes replace the validation set's for its tasks: 3 long tasks fail once each
+    assert rows[2]["solved"] == total - 3 and rows[1]["solved"] == total // 2
+    assert result["chosen"]["execute"] == 2
+    # kept: a second call evaluates nothing; other weights are evaluated again
+    calls.clear()
+    assert chooser.choose(checkpoint, grid, tmp_path / "runs", progress=False)["rows"] == result["rows"]
+    assert calls == []
+    checkpoint.write_bytes(b"weights two")
+    chooser.choose(checkpoint, grid[:1], tmp_path / "runs", progress=False)
+    assert len(calls) == 2
+
+
+def test_ties_go_to_the_validation_rate_then_to_the_earlier_setting(tmp_path, monkeypatch):
+    checkpoint = tmp_path / "policy.safetensors"
+    checkpoint.write_bytes(b"w")
+    monkeypatch.setattr(chooser, "trained_tasks", lambda _: list_tasks("spatial"))
+    monkeypatch.setattr(chooser, "evaluate", lambda ckpt, tasks, episodes, seed, **_: fake_run(
+        tasks, episodes, seed, lambda t, e: e == 0))
+    result = chooser.choose(checkpoint, chooser.settings_grid(HEADER, execute=[3, 1, 2]), tmp_path / "r", progress=False)
+    assert result["chosen"]["execute"] == 3 and len({r["solved"] for r in result["rows"]}) == 1
+
+
+def test_the_command_refuses_bad_values(tmp_path):
+    for argv in (["--execute", "0"], ["--temperature", "-1"], ["--num-iters", "0"]):
+        with pytest.raises(SystemExit):
+            chooser.main(["--checkpoint", "x", *argv, "--runs", str(tmp_path / "r"), "--json", str(tmp_path / "o.json")])
