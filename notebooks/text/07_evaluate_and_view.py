@@ -237,8 +237,9 @@ for table in ablations.values():
 
 # %% [markdown]
 # **In the paper's metric.** Table III by closed-loop success (one training budget; 50 layouts per long task, 20
-# per other task), one value per training seed so far: a first look. Paired over two seeds, 1D at the same r loses
-# 13 points on long and 1D at the matched fraction gains 2, both inside wide intervals.
+# per other task), one value per training seed. Paired over three seeds, 1D at the same r loses 9 points on long
+# (lower on every seed, not resolved) and 1D at the matched fraction gains 6: the masked fraction helps, not the
+# 2D pattern.
 
 # %%
 closed = json.loads((RESULTS / "ablations_closed_loop.json").read_text())
