@@ -11,7 +11,6 @@ from tsmask_lite.decoding import (
     remask_decode,
     remask_gamma,
     remask_passes,
-    stable_lowest_k,
 )
 from tsmask_lite.masking import lowest_k
 
@@ -129,13 +128,14 @@ def test_errors():
 
 def test_the_comparison_ranking_is_a_stable_sorts():
     """ReMask ranks by pairwise comparison (an exported graph cannot sort stably): the same sets as
-    ``masking.lowest_k``'s stable double argsort, ties and kept (inf) entries included."""
+    a stable double argsort, ties and kept (inf) entries included."""
     g = torch.Generator().manual_seed(0)
     for _ in range(300):
         scores = torch.randint(0, 5, (3, 32), generator=g).float()
         scores[scores == 4] = float("inf")
         k = int(torch.randint(0, 33, (1,), generator=g))
-        assert torch.equal(stable_lowest_k(scores, k), lowest_k(scores, k))
+        ranks = scores.argsort(dim=-1, stable=True).argsort(dim=-1, stable=True)
+        assert torch.equal(lowest_k(scores, k), ranks < k)
 
 
 def test_uniform_numbers_drawn_beforehand_give_the_generators_tokens():

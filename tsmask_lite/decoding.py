@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import torch
 
+from tsmask_lite.masking import lowest_k
+
 REMASK_RULES = ("remask", "maskgit")
 
 
@@ -117,17 +119,6 @@ def _checked(logits: torch.Tensor, mask: torch.Tensor, batch: int, T: int, D: in
     return logits
 
 
-def stable_lowest_k(scores: torch.Tensor, k: int) -> torch.Tensor:
-    """True at the ``k`` lowest entries along the last axis, ties to the earlier entry: the rank of entry
-    j is #{i: s_i < s_j} + #{i < j: s_i = s_j}, as a stable sort gives it (``masking.lowest_k``), by
-    pairwise comparison, which an exported ONNX graph can run (a stable sort it cannot; 32 x 32 here)."""
-    n = scores.shape[-1]
-    before = torch.ones(n, n, dtype=torch.bool, device=scores.device).tril(-1)       # [j, i]: i < j
-    a, b = scores.unsqueeze(-1), scores.unsqueeze(-2)                                 # s_j, s_i
-    ranks = ((b < a) | ((b == a) & before)).sum(dim=-1)
-    return ranks < k
-
-
 def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], batch: int, T: int, D: int,
                   num_iters: int, mask_id: int = 256, temperature: float = 1.0, greedy: bool = False,
                   rule: str = "remask", generator: torch.Generator | None = None, return_history: bool = False,
@@ -155,7 +146,7 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         confidence = torch.where(filled, confidence, torch.zeros_like(confidence))
         # re-mask the `still_masked` lowest-confidence tokens of Omega_i; kept tokens never come back
         ranked = torch.where(filled, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
-        mask = stable_lowest_k(ranked, still_masked).view(batch, T, D) & filled
+        mask = lowest_k(ranked, still_masked).view(batch, T, D) & filled
         tokens = torch.where(mask, torch.full_like(tokens, mask_id), tokens)
         if return_history:
             history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence, logits.argmax(dim=-1)))

@@ -69,12 +69,21 @@ def _round_half_up(x: torch.Tensor) -> torch.Tensor:
 
 
 def lowest_k(scores: torch.Tensor, k: torch.Tensor | int, stable: bool = True) -> torch.Tensor:
-    """True at the ``k`` lowest entries along the last axis of ``scores`` (a double argsort: each
-    entry's rank, compared with k). ``k`` is an int or a tensor that broadcasts against the ranks,
-    e.g. (batch, 1). With ``stable`` ties keep their order; the masks below draw uniform noise and
-    rank it with torch's default sort, as they always have, so a seed gives the same masks."""
-    ranks = scores.argsort(dim=-1, stable=stable).argsort(dim=-1, stable=stable)
-    return ranks < k
+    """True at the ``k`` lowest entries along the last axis of ``scores``: each entry's rank, compared
+    with k. ``k`` is an int or a tensor that broadcasts against the ranks, e.g. (batch, 1).
+
+    With ``stable`` ties go to the earlier entry: the rank of entry j is #{i: s_i < s_j} +
+    #{i < j: s_i = s_j}, a stable sort's rank counted by pairwise comparison (n x n per row; the
+    grids here have 32 entries), which an exported ONNX graph can run and a stable sort it cannot
+    (``pipeline/onnx_decoding.py``). Without, the ranks come from a double argsort with torch's
+    default sort: the masks below draw uniform noise and rank it so, as they always have, so a
+    seed gives the same masks."""
+    if not stable:
+        return scores.argsort(dim=-1).argsort(dim=-1) < k
+    n = scores.shape[-1]
+    before = torch.ones(n, n, dtype=torch.bool, device=scores.device).tril(-1)       # [j, i]: i < j
+    a, b = scores.unsqueeze(-1), scores.unsqueeze(-2)                                 # s_j, s_i
+    return ((b < a) | ((b == a) & before)).sum(dim=-1) < k
 
 
 def _choose_k(scores: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
