@@ -306,6 +306,38 @@ def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pa
         closed_loop_tables(["nope"], base, [0], tmp_path / "runs", settings)
 
 
+def test_closed_loop_sweep_resumed_without_run_folders_takes_finished_runs_from_earlier_json(tmp_path, monkeypatch):
+    import tsmask_lite.pipeline.evaluate as evaluate_module
+    from tsmask_lite.experiments.ablations import closed_loop_tables, run_name, scores_of_earlier_sweeps
+
+    calls = []
+
+    def fake_evaluate(checkpoint, tasks, episodes, seed=0, **_):
+        calls.append(Path(checkpoint).parent.name)
+        return {"tasks": {t: 0.25 for t in tasks}, "failed_seeds": {t: [] for t in tasks},
+                "failures": {t: [] for t in tasks}}
+
+    monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
+    settings = {"eval_seed": 2000, "long_episodes": 3, "episodes": 2}
+    budget = {"steps": 2, **settings}
+    kept_name = run_name(base.override(lam=0.5, seed=0))
+    earlier = {"budget": budget, "variants": {"2d": {"runs": [kept_name], "average_success": [0.9],
+                                                     "long_success": [0.7], "long_stage_confusions": [4]}}}
+    (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+    (tmp_path / "other_budget.json").write_text(json.dumps({**earlier, "budget": {**budget, "steps": 3}}))
+    scores = scores_of_earlier_sweeps([tmp_path / "other_budget.json", tmp_path / "missing.json"], budget)
+    assert scores == {}                                  # another budget, or no file: nothing reused
+    scores = scores_of_earlier_sweeps([tmp_path / "earlier.json"], budget)
+    results = closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, earlier=scores)
+    # the finished run is neither trained nor evaluated: its scores are the earlier JSON's
+    assert kept_name not in calls and not (tmp_path / "runs" / kept_name).exists()
+    assert results["reused"] == [kept_name] and len(calls) == 2 * 2
+    row = results["variants"]["lambda_0.5"]
+    assert (row["average_success"], row["long_success"], row["long_stage_confusions"]) == ([0.9], [0.7], [4])
+    assert results["paired"]["lambda_0-lambda_0.5"]["average_success"]["differences"] == pytest.approx([0.25 - 0.9])
+
+
 def test_tasks_field_restricts_training_to_those_tasks(tmp_path):
     from tsmask_lite.pipeline.train import split_datasets
 

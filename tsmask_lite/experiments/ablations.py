@@ -22,7 +22,9 @@ variant of ``--table masks unroll bridge`` is trained for every seed, then evalu
 on ``--long-episodes`` layouts of each long task and ``--episodes`` of every other task, the same
 layouts (``--eval-seed``) for every variant and seed. Seeds are taken in turn (every variant of seed 0,
 then of seed 1, ...) and the JSON is rewritten after each run, so an interrupted sweep keeps complete
-paired sets; a run's evaluation is kept in its folder and not repeated.
+paired sets; a run's evaluation is kept in its folder and not repeated. The runs the ``--json`` file
+(and any ``--reuse`` files) already finished at the same budget are taken from it, so a sweep resumed
+in a fresh checkout, without ``runs/``, trains only what is missing.
 """
 
 from __future__ import annotations
@@ -159,45 +161,70 @@ def long_stage_confusions(result: dict) -> int:
 
 
 def _closed_loop_row(config: TrainConfig, eval_settings: dict, workers: int) -> dict:
-    """Train ``config`` (resuming its run) and evaluate it, reusing an evaluation kept in its folder."""
+    """Train ``config`` (resuming its run) and evaluate it, reusing an evaluation kept in its folder;
+    returns the run's scores (average and long success, long stage confusions)."""
     out = Path(config.out)
     kept = out / "closed_loop_eval.json"
+    result = None
     if kept.exists():                   # kept before the failures' diagnoses were: evaluated again
         record = json.loads(kept.read_text())
         if record.get("settings") == eval_settings and "long_failures" in record["result"]:
-            return record["result"]
-    train(config, progress=False, command=f"ablations --metric success {out.name}")
-    result = closed_loop_evaluation(out / "policy.safetensors", workers=workers, **eval_settings)
-    write_json_atomic(kept, {"settings": eval_settings, "result": result})
-    return result
+            result = record["result"]
+    if result is None:
+        train(config, progress=False, command=f"ablations --metric success {out.name}")
+        result = closed_loop_evaluation(out / "policy.safetensors", workers=workers, **eval_settings)
+        write_json_atomic(kept, {"settings": eval_settings, "result": result})
+    return {"average_success": result["average_success"], "long_success": result["long_success"],
+            "long_stage_confusions": long_stage_confusions(result)}
+
+
+def scores_of_earlier_sweeps(paths: list[Path], budget: dict) -> dict[str, dict]:
+    """Run name -> scores, for every run that the sweep JSONs at ``paths`` finished at ``budget``
+    (the same steps, data, recipe and evaluation layouts): a sweep resumed on a machine without its
+    run folders does not train those runs again. A JSON at another budget contributes nothing."""
+    scores: dict[str, dict] = {}
+    for path in paths:
+        if not Path(path).exists():
+            continue
+        earlier = json.loads(Path(path).read_text())
+        if earlier.get("budget") != budget:
+            continue
+        for row in earlier["variants"].values():
+            for i, name in enumerate(row["runs"]):
+                scores[name] = {k: row[k][i] for k in ("average_success", "long_success", "long_stage_confusions")}
+    return scores
 
 
 def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], runs: Path, eval_settings: dict,
-                       workers: int = 1, on_run: Callable[[dict], None] | None = None) -> dict:
+                       workers: int = 1, on_run: Callable[[dict], None] | None = None,
+                       earlier: dict[str, dict] | None = None) -> dict:
     """Every variant of ``tables`` trained for every seed and evaluated by success (``closed_loop_evaluation``);
     a run shared by two tables (Table III's 2D, Table IV's lambda 0.5, the layer-aligned bridge) is
     trained and evaluated once. ``on_run(results)`` is called after each run with the results so far:
     ``paired`` holds, per table, each variant minus the table's reference, over the seeds every
-    variant of that table has finished."""
+    variant of that table has finished. A run named in ``earlier`` (``scores_of_earlier_sweeps``) takes
+    its scores from there and is neither trained nor evaluated; ``reused`` lists those runs."""
     unknown = [t for t in tables if t not in TABLES]
     if unknown:
         raise ValueError(f"unknown table(s) {unknown}; expected some of {sorted(TABLES)}")
     variants = {v: o for t in tables for v, o in TABLES[t].items()}
     results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": [],
-                                      "long_stage_confusions": []} for v in variants}, "paired": {}}
+                                      "long_stage_confusions": []} for v in variants}, "paired": {}, "reused": []}
     done: dict[str, dict] = {}
     for seed in seeds:
         for variant, overrides in variants.items():
             config = base.override(**overrides, seed=seed)
             name = run_name(config)
+            if name in (earlier or {}) and name not in done:
+                done[name] = earlier[name]
+                results["reused"].append(name)
             if name not in done:
                 done[name] = _closed_loop_row(config.override(out=str(runs / name)), eval_settings, workers)
             row = results["variants"][variant]
             row["runs"].append(name)
             row["seeds"].append(seed)
-            row["average_success"].append(done[name]["average_success"])
-            row["long_success"].append(done[name]["long_success"])
-            row["long_stage_confusions"].append(long_stage_confusions(done[name]))
+            for metric in ("average_success", "long_success", "long_stage_confusions"):
+                row[metric].append(done[name][metric])
             results["paired"] = closed_loop_paired(results["variants"], tables)
             if on_run is not None:
                 on_run(results)
@@ -250,6 +277,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--json", type=Path, required=True)
+    parser.add_argument("--reuse", type=Path, nargs="*", default=[],
+                        help="with --metric success: earlier sweep JSONs whose finished runs at the same budget are "
+                             "not trained again (--json itself is always read)")
     args = parser.parse_args(argv)
     require_writable(parser, [args.json], [args.runs])                      # before any variant trains
     if args.metric == "offline" and len(args.table) > 1:
@@ -277,7 +307,8 @@ def main(argv: list[str] | None = None) -> None:
             print(json.dumps({k: {"seeds": v["seeds"], "average": v["average_success"], "long": v["long_success"]}
                               for k, v in partial["variants"].items()}), flush=True)
 
-        closed_loop_tables(args.table, base, args.seeds, args.runs, settings, args.workers, on_run=write)
+        earlier = scores_of_earlier_sweeps([*args.reuse, args.json], budget)
+        closed_loop_tables(args.table, base, args.seeds, args.runs, settings, args.workers, on_run=write, earlier=earlier)
         return
     results = run_table(args.table[0], base, args.seeds, args.runs, args.episodes_per_task, args.workers)
     results["command"] = command
