@@ -34,12 +34,19 @@ def evaluation(checkpoint, failed, seed=0, episodes=4):
 
 def test_rows_are_paired_with_the_reference_and_carry_their_checkpoints_facts(checkpoints):
     rows = {"tsmask": evaluation(checkpoints["tsmask"], [[1], []]),
-            "regression": evaluation(checkpoints["regression"], [[1, 2, 3], [7]])}
+            "regression": evaluation(checkpoints["regression"], [[1, 2, 3], [7]]),
+            "tsmask_greedy": {**evaluation(checkpoints["tsmask"], [[0, 1], [0]]), "decoding": {"greedy": True}}}
     table = heads_table(rows, "tsmask", repeats=2)
-    assert table["steps"] == 2 and table["data"] == "data/sample" and set(table["heads"]) == {"tsmask", "regression"}
+    assert table["steps"] == 2 and table["data"] == "data/sample"
+    assert set(table["heads"]) == {"tsmask", "regression", "tsmask_greedy"}
     head = table["heads"]["regression"]
     assert head["config"] == "configs/tiny_regression.json" and head["latency_ms"] > 0 and head["params"] > 1000
     assert head["decoding"] == {"execute": 2} and head["train_minutes"] >= 0
+    assert head["head"] == "regression" and table["heads"]["tsmask"]["head"] == "tsmask"
+    # one training step timed per checkpoint: the two rows decoding one checkpoint share it
+    steps = {name: row["train_step_ms"] for name, row in table["heads"].items()}
+    assert all(ms > 0 for ms in steps.values()) and steps["tsmask_greedy"] == steps["tsmask"]
+    assert "recipe" not in head and head["checkpoint"] == str(checkpoints["regression"])
     paired = table["paired"]["regression-tsmask"]
     # regression failed 2, 3 of the first task and 7 of the second that tsmask solved; nothing the other way
     assert (paired["a_only"], paired["b_only"], paired["neither"], paired["both"]) == (0, 3, 1, 4)

@@ -3,8 +3,10 @@
 The paper frames its method against autoregressive tokens and continuous regression. Each row here is
 one ``evaluate`` JSON of the Table I command (the same seed, tasks and episodes per task for every
 row), named on the command line (``--row NAME=PATH``), with what its checkpoint says about it:
-parameters, training minutes and the recipe file it was trained from. The chunk latency is measured
-here, batch 1 on one thread at the row's decoding settings, medians of interleaved rounds. Every row
+parameters, training minutes and the recipe file it was trained from. Measured here, in interleaved
+rounds (medians): the chunk latency, batch 1 on one thread at the row's decoding settings, and one
+training step of the row's recipe (its batch and loss, all threads), which compares the rows'
+training cost where the minutes of their logs may come from machines of different speed. Every row
 is paired with the ``--reference`` row layout by layout (``evaluate.paired_comparison``: the layouts
 only one of the two solved and the exact McNemar p-value), and its difference in success is given per
 suite. The rows must come from the same data and training steps, the table's claim; a row that does
@@ -25,8 +27,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tsmask_lite.experiments.scales import random_observation
+from tsmask_lite.pipeline.config import TrainConfig
 from tsmask_lite.pipeline.evaluate import paired_comparison
 from tsmask_lite.pipeline.policy import TSMaskPolicy
+from tsmask_lite.pipeline.train import TrainingLoss, make_optimizer
 from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 from tsmask_lite.utils.timing import interleaved_median_ms
 
@@ -55,7 +60,9 @@ def load_row(evaluation: dict) -> tuple[TSMaskPolicy, dict]:
     facts = {"params": sum(p.numel() for p in policy.model.parameters()), "steps": training.get("steps"),
              "data": training.get("config", {}).get("data", {}).get("path"),
              "train_minutes": round(training["wall_s"] / 60, 1) if "wall_s" in training else None,
-             "train_threads": training.get("torch_threads"), "config": recipe_file(training)}
+             "train_threads": training.get("torch_threads"), "config": recipe_file(training),
+             "head": training.get("config", {}).get("model", {}).get("head", "tsmask"),
+             "recipe": training.get("config", {})}
     return policy, facts
 
 
@@ -67,6 +74,37 @@ def latencies_ms(policies: dict[str, TSMaskPolicy], repeats: int = 20) -> dict[s
         observation, generator = _observation(policy), torch.Generator().manual_seed(0)
         calls[name] = lambda p=policy, o=observation, g=generator: p.predict([o], [INSTRUCTION], g)
     timed = interleaved_median_ms(calls, repeats, 2, 1)
+    return {name: timed[name]["median"] for name in policies}
+
+
+def train_steps_ms(policies: dict[str, tuple[TSMaskPolicy, TrainConfig]], repeats: int = 5) -> dict[str, float]:
+    """Median time of one optimiser step per row, at its recipe's batch size and loss, on all threads
+    and a random batch of the data's shapes, in interleaved rounds: the rows' training cost measured
+    in one run, where the minutes their logs record may come from machines of different speed."""
+    calls = {}
+    for name, (policy, config) in policies.items():
+        model, cfg = policy.model, policy.model.backbone.config
+        size, g = config.optim.batch_size, torch.Generator().manual_seed(0)
+        batch = random_observation(cfg, size)
+        batch["tokens"] = torch.randint(0, model.num_bins, (size, model.T, model.D), generator=g)
+        batch["actions"] = policy.tokenizer.decode(batch["tokens"])
+        batch["valid"] = torch.ones(size, model.T, dtype=torch.bool)
+        loss, optimizer = TrainingLoss(model, config), make_optimizer(model, config)
+
+        def step(loss=loss, optimizer=optimizer, batch=batch, g=g) -> None:
+            value = loss(batch, g)["loss"]
+            optimizer.zero_grad(set_to_none=True)
+            value.backward()
+            optimizer.step()
+
+        calls[name] = step
+    for policy, _ in policies.values():
+        policy.model.train()
+    try:
+        timed = interleaved_median_ms(calls, repeats, 1, torch.get_num_threads())
+    finally:
+        for policy, _ in policies.values():
+            policy.model.eval()
     return {name: timed[name]["median"] for name in policies}
 
 
@@ -88,9 +126,17 @@ def heads_table(evaluations: dict[str, dict], reference: str, repeats: int = 20)
         if len(set(values.values())) > 1:
             raise ValueError(f"the rows were trained with different {key}: {values}")
     latency = latencies_ms({name: policy for name, (policy, _) in loaded.items()}, repeats)
+    # the training step of each distinct checkpoint (two rows may decode one checkpoint two ways)
+    by_checkpoint = {evaluation["checkpoint"]: name for name, evaluation in evaluations.items()}
+    step_ms = train_steps_ms({name: (loaded[name][0], TrainConfig.from_dict(loaded[name][1].pop("recipe")))
+                              for name in by_checkpoint.values()}, max(3, repeats // 4))
+    for name, (_, facts) in loaded.items():
+        facts.pop("recipe", None)
+        facts["train_step_ms"] = step_ms[by_checkpoint[evaluations[name]["checkpoint"]]]
     heads = {name: {"average_success": evaluation["average_success"], "suites": evaluation["suites"],
                     "intervals": evaluation["intervals"], "episodes": evaluation["episodes"],
                     "latency_ms": latency[name], "decoding": evaluation["decoding"],
+                    "checkpoint": evaluation["checkpoint"],
                     "evaluation_command": evaluation.get("command"), **loaded[name][1]}
              for name, evaluation in evaluations.items()}
     paired = {}

@@ -286,8 +286,10 @@ def train(config: TrainConfig, progress: bool = True, stop_after: int | None = N
         return _train_locked(config, out, progress, stop_after, command)
 
 
-class _LossModule(torch.nn.Module):
-    """The TS-Mask loss as a module's forward, so DistributedDataParallel can wrap it."""
+class TrainingLoss(torch.nn.Module):
+    """The recipe's loss of any head as a module's forward (so DistributedDataParallel can wrap it):
+    TS-Mask's masked-token and step-unroll loss (paper, Sec. "Training and Inference"; ``losses.py``),
+    or the baseline head's own loss."""
 
     def __init__(self, model: torch.nn.Module, config: TrainConfig) -> None:
         super().__init__()
@@ -364,7 +366,7 @@ def _set_up(config: TrainConfig) -> _Run:
     train_set, val_set = split_datasets(config)
     policy = make_policy(config, train_set)
     model = policy.model.to(device)
-    runner = _LossModule(model, config)
+    runner = TrainingLoss(model, config)
     if world > 1:
         runner = torch.nn.parallel.DistributedDataParallel(runner, device_ids=[device.index] if device.type == "cuda" else None)
     generator = torch.Generator().manual_seed(config.seed)
