@@ -47,6 +47,7 @@ def test_rows_are_paired_with_the_reference_and_carry_their_checkpoints_facts(ch
     steps = {name: row["train_step_ms"] for name, row in table["heads"].items()}
     assert all(ms > 0 for ms in steps.values()) and steps["tsmask_greedy"] == steps["tsmask"]
     assert "recipe" not in head and head["checkpoint"] == str(checkpoints["regression"])
+    assert head["train_command"] == "python -m tsmask_lite.train --config configs/tiny_regression.json"
     paired = table["paired"]["regression-tsmask"]
     # regression failed 2, 3 of the first task and 7 of the second that tsmask solved; nothing the other way
     assert (paired["a_only"], paired["b_only"], paired["neither"], paired["both"]) == (0, 3, 1, 4)

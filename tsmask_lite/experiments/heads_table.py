@@ -61,6 +61,7 @@ def load_row(evaluation: dict) -> tuple[TSMaskPolicy, dict]:
              "data": training.get("config", {}).get("data", {}).get("path"),
              "train_minutes": round(training["wall_s"] / 60, 1) if "wall_s" in training else None,
              "train_threads": training.get("torch_threads"), "config": recipe_file(training),
+             "train_command": training.get("command"),
              "head": training.get("config", {}).get("model", {}).get("head", "tsmask"),
              "recipe": training.get("config", {})}
     return policy, facts
