@@ -440,15 +440,49 @@ def check_scales(where, arguments, rows):
     return [path]
 
 
+def check_heads(where, arguments, rows):
+    """Rows of the heads table (the marker's FILE, ``experiments.heads_table``'s JSON): the first cell names the
+    row's key in backticks; ``success (%)``, ``95% interval`` and the suites are its Table I run, ``ms per chunk``
+    its latency, ``train step (ms)`` its timed training step, ``parameters (k)`` its size, ``execute`` its
+    decoding's; ``paired (points)``, ``mcnemar p`` and ``solved only by this / only by the reference`` its paired
+    comparison with the table's reference (empty on the reference's own row)."""
+    path = resolve(arguments[0])[0]
+    table = load(path)
+    for row in rows:
+        first = next(iter(row.values()))
+        key = re.search(r"`([^`]+)`", first)
+        assert key and key.group(1) in table["heads"], f"{where}, row {first!r}: no head of {path} named in backticks"
+        name, head = key.group(1), table["heads"][key.group(1)]
+        paired = table["paired"].get(f"{name}-{table['reference']}")
+        label = f"{where}, row '{name}'"
+        for header, cell in row.items():
+            h = header.lower()
+            expected = ([percent(head["average_success"])] if h == "success (%)" else
+                        [percent(x) for x in head["intervals"]["average"]] if h == "95% interval" else
+                        [percent(head["suites"][h.removesuffix(" (%)")])] if h.removesuffix(" (%)") in SUITES else
+                        [head["latency_ms"]] if h == "ms per chunk" else
+                        [head["train_step_ms"]] if h == "train step (ms)" else
+                        [head["params"] / 1e3] if h == "parameters (k)" else
+                        [head["decoding"]["execute"]] if h == "execute" else
+                        [percent(paired["average_success"])] if h == "paired (points)" and paired else
+                        [paired["p_value"]] if h == "mcnemar p" and paired else
+                        [paired["a_only"], paired["b_only"]] if h == "solved only by this / only by the reference"
+                        and paired else None)
+            if expected is not None:
+                check_numbers(label, cell, expected)
+            elif h in ("paired (points)", "mcnemar p", "solved only by this / only by the reference"):
+                assert not numbers(cell), f"{label}: the reference row shows {cell!r} under {header!r}"
+    return [path]
+
+
 CHECKERS = {"runs": check_runs, "scales": check_scales, "suites": check_suites, "ablation": check_ablation, "bench": check_bench,
             "training": check_training, "expert": check_expert, "values": check_values,
-            "closed_loop": check_closed_loop}
+            "closed_loop": check_closed_loop, "heads": check_heads}
 
 # Which files each document's checked tables must cite (so that a headline table cannot silently go unchecked).
 REQUIRED = {
-    "README.md": ["data/results/table1.json", "data/results/heads/tsmask_sampled.json",
-                  "data/results/heads/autoregressive_greedy.json", "data/results/heads/regression.json"],
-    "RESULTS.md": ["data/results/table1.json", "data/results/ablation_masks.json", "data/results/ablation_unroll.json",
+    "README.md": ["data/results/table1.json", "data/results/heads.json"],
+    "RESULTS.md": ["data/results/table1.json", "data/results/heads.json", "data/results/ablation_masks.json", "data/results/ablation_unroll.json",
                    "data/results/ablation_bridge.json", "data/results/heads/tsmask_sampled.json",
                    "data/results/heads/tsmask_greedy.json", "data/results/heads/autoregressive_sampled.json",
                    "data/results/heads/autoregressive_greedy.json", "data/results/heads/regression.json",

@@ -67,7 +67,6 @@ from tsmask_lite.pipeline.evaluate import (
     diagnose,
     evaluate,
     failure_kind,
-    first_episodes,
     paired_comparison,
     run_episodes,
 )
@@ -143,58 +142,57 @@ assert abs(table1["average_success"] - np.mean(list(table1["tasks"].values()))) 
 #
 # An autoregressive head (OpenVLA) predicts one token per pass, a regression head (OpenVLA-OFT) the continuous
 # chunk in one pass, discrete diffusion the whole $T \times D$ grid in a few parallel passes. Here all three sit
-# behind the same lite VLM, trained on the same 40 demonstrations per task, run on the same 10 layouts per task.
-# Latency: `python -m tsmask_lite.bench`, one thread, median of five runs.
+# behind the same lite VLM, trained with the shipped recipe, each as its family does it: the regression head's
+# suction is a binary logit executed by its sign, and each head's decoding and execution length were chosen on
+# validation. All rows ran on the same 600 layouts.
 #
 # **What it shows.**
-# - *Offline error does not predict success.* The regression head has the lowest held-out action error and
-#   succeeds in no episode: it learns the mean of "release now" and "release in a few steps", so its suction
-#   output stays on while it hovers over the goal. Greedy TS-Mask fails the same way, each token's arg-max taken
-#   on its own. Sampling a coherent chunk (TS-Mask) or conditioning on the tokens before (autoregressive) releases.
-# - *Speed.* ReMask makes 7 passes over 32 tokens, autoregressive decoding 32 over one: ReMask is faster, but
-#   far from 32/7: on a CPU at batch 1 a pass is mostly fixed per-operation overhead.
+# - *TS-Mask leads* both baselines, layout by layout: the paper's ordering.
+# - *Executing the whole chunk rescues regression*: re-planning every step or two it hovers over the goal
+#   without releasing; executing all 8 actions, as OpenVLA-OFT does, it solves most layouts.
+# - *So does the binary gripper*: `regression_l1`, plain L1 on the suction too, never releases.
+# - *Sampling matters*: greedy TS-Mask almost never releases.
+# - *Offline error does not predict success*: `regression_l1` has the lowest held-out action error.
+# - *Cost*: regression is cheapest per action, autoregressive dearest.
 
 # %%
-bench_runs = [json.loads(path.read_text()) for path in sorted((RESULTS / "bench").glob("shipped_policy_run_*.json"))]
-latency = {key: float(np.median([run[key] for run in bench_runs])) for key in ("remask_ms", "ar_ms", "regression_ms")}
-T, D, I = bench_runs[0]["T"], bench_runs[0]["D"], bench_runs[0]["num_iters"]
-runs = {name: json.loads((RESULTS / "heads" / f"{file}.json").read_text())    # all trained on 40 demonstrations per task
-        for name, file in [("TS-Mask, sampled", "tsmask_sampled"), ("TS-Mask, greedy", "tsmask_greedy"),
-                           ("autoregressive, greedy", "autoregressive_greedy"), ("regression (L1)", "regression")]}
-n = min(run["episodes_per_task"] for run in runs.values())
-heads = {name: first_episodes(run, n) for name, run in runs.items()}          # the same n layouts per task for all
-offline = json.loads((RESULTS / "heads/offline_mae.json").read_text())["checkpoints"]
-head_of = {"base_autoregressive": "autoregressive", "base_regression": "regression (L1)"}     # else TS-Mask
-offline_mae = {next((h for run, h in head_of.items() if run in path), "TS-Mask"): c["val_mae"] for path, c in offline.items()}
-speed = {"TS-Mask": (latency["remask_ms"], remask_passes(T * D, I)), "autoregressive": (latency["ar_ms"], T * D),
-         "regression (L1)": (latency["regression_ms"], 1)}
-print(f"{'head, decoding':>24} {'average':>8} " + " ".join(f"{s:>8}" for s in SUITES))
-for name, result in heads.items():
-    print(f"{name:>24} {100 * result['average_success']:7.1f}% " + " ".join(f"{100 * result['suites'][s]:7.1f}%" for s in SUITES))
-for family, (ms, passes) in speed.items():
-    print(f"{family:>24}: {ms:5.1f} ms per chunk, {passes:2d} sequential passes, held-out action MAE {offline_mae[family]:.3f}")
+table = json.loads((RESULTS / "heads.json").read_text())           # python -m tsmask_lite.experiments.heads_table
+heads, paired = table["heads"], table["paired"]
+offline = json.loads((RESULTS / "heads/shipped_recipe/offline_mae.json").read_text())["checkpoints"]
+T, D = 8, 4                                                         # the chunk: 8 steps of 4 action dimensions
+passes = {"tsmask": remask_passes(T * D, 8), "autoregressive": T * D, "regression": 1}
+print(f"every row: {table['data']}, {table['steps']} steps of training; {heads['tsmask']['episodes']} Table I episodes")
+print(f"{'row':>15} {'average':>8} " + " ".join(f"{s:>8}" for s in SUITES)
+      + "  execute  ms/chunk  passes  train step  offline MAE  paired with tsmask (layouts only it / only tsmask solved)")
+for name, head in heads.items():
+    versus = paired.get(f"{name}-tsmask")
+    mae = offline.get(head["checkpoint"], {}).get("val_mae", float("nan"))
+    print(f"{name:>15} {100 * head['average_success']:7.1f}% " + " ".join(f"{100 * head['suites'][s]:7.1f}%" for s in SUITES)
+          + f"  {head['decoding']['execute']:7d}  {head['latency_ms']:8.1f}  {passes[head['head']]:6d}  "
+          + f"{head['train_step_ms']:7.0f} ms  {mae:11.3f}  "
+          + (f"{100 * versus['average_success']:+.1f} points ({versus['a_only']} / {versus['b_only']})" if versus else "reference"))
 
-fig, (left, mid, right) = plt.subplots(1, 3, figsize=(13, 3.4), gridspec_kw={"width_ratios": [3, 1.2, 1.2]})
-x, width = np.arange(len(SUITES) + 1), 0.2
-for k, (name, result) in enumerate(heads.items()):
-    rates = [result["suites"][s] for s in SUITES] + [result["average_success"]]
-    spans = [result["intervals"][s] for s in SUITES] + [result["intervals"]["average"]]
+fig, (left, right) = plt.subplots(1, 2, figsize=(13, 3.4), gridspec_kw={"width_ratios": [3, 1.3]})
+x, width = np.arange(len(SUITES) + 1), 0.8 / len(heads)
+for k, (name, head) in enumerate(heads.items()):
+    rates = [head["suites"][s] for s in SUITES] + [head["average_success"]]
+    spans = [head["intervals"][s] for s in SUITES] + [head["intervals"]["average"]]
     err = np.array([[r - lo, hi - r] for r, (lo, hi) in zip(rates, spans)]).T * 100
-    left.bar(x + (k - 1.5) * width, np.array(rates) * 100, width, yerr=err, capsize=2, color=CYCLE[k], label=name)
+    left.bar(x + (k - (len(heads) - 1) / 2) * width, np.array(rates) * 100, width, yerr=err, capsize=2,
+             color=CYCLE[k], label=name)
 left.set_xticks(x, [*SUITES, "average"]); left.set_ylabel("success rate (%)"); left.set_ylim(0, 125)
-left.legend(fontsize=7, ncol=2, loc="upper center"); left.set_title(f"success, {n} layouts per task, 95% intervals", fontsize=9)
-colours = [CYCLE[0], CYCLE[2], CYCLE[3]]
-mid.bar(list(speed), [ms for ms, _ in speed.values()], color=colours)
-mid.set_ylabel("ms per chunk, one thread"); mid.set_title("latency", fontsize=9)
-right.bar(list(offline_mae), list(offline_mae.values()), color=colours)
-right.set_ylabel("held-out action MAE"); right.set_title("offline error (lower is better)", fontsize=9)
-for ax in (mid, right):
-    ax.tick_params(axis="x", labelsize=7, rotation=20)
+left.legend(fontsize=7, ncol=len(heads), loc="upper center"); left.set_title("success on Table I's 600 layouts, 95% intervals", fontsize=9)
+right.bar(list(heads), [h["latency_ms"] for h in heads.values()], color=CYCLE[:len(heads)])
+right.set_ylabel("ms per chunk, one thread"); right.set_title("latency at each row's decoding", fontsize=9)
+right.tick_params(axis="x", labelsize=7, rotation=20)
 plt.tight_layout()
 plt.show()
-assert {run["seed"] for run in runs.values()} == {table1["seed"]}
-assert len({r["episodes"] for r in heads.values()}) == 1 and all(len(r["tasks"]) == 12 for r in heads.values())
-assert offline_mae["regression (L1)"] < offline_mae["TS-Mask"] and heads["regression (L1)"]["average_success"] == 0
+assert {h["episodes"] for h in heads.values()} == {600} and table["steps"] == 7500
+assert {h["head"] for h in heads.values()} == {"tsmask", "regression", "autoregressive"}
+assert all(p["average_success"] < 0 for p in paired.values())                   # TS-Mask leads every row
+mae = {name: offline[heads[name]["checkpoint"]]["val_mae"] for name in ("tsmask", "regression", "regression_l1")}
+assert mae["regression"] < mae["tsmask"] and min(mae, key=mae.get) == "regression_l1"   # ...though not offline
+assert heads["regression_l1"]["average_success"] < heads["regression"]["average_success"]
 
 # %% [markdown]
 # ## Step 4 · The ablations as paired differences
@@ -438,8 +436,9 @@ assert result.status in ("correct", "not attempted yet"), result.message
 #   every failure; two runs on the same layouts are compared layout by layout with an exact McNemar test.
 # - The shipped policy succeeds in 93.5% of 600 episodes, below the paper's 95.7% at a scale a million times
 #   smaller; its failures are mostly stacking, and in the two-stage tasks, doing the second stage in the wrong place.
-# - Behind one VLM, on the same data: TS-Mask beats the autoregressive and regression heads, and the regression
-#   head, best offline, never succeeds. Judge a policy in closed loop.
+# - Behind one VLM, with the same recipe and each family's practice: TS-Mask beats the regression and
+#   autoregressive heads, and the regression head, best offline, is not best in closed loop. Judge a policy in
+#   closed loop.
 # - Offline, the step unroll is resolved better than none. In closed loop (one seed so far), 1D masks lose on
 #   long unless they mask as many tokens as 2D.
 #

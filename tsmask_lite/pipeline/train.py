@@ -296,6 +296,7 @@ class TrainingLoss(torch.nn.Module):
         self.model, self.config = model, config
 
     def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """The losses of one batch (``"loss"`` is the one to minimise); ``generator`` draws TS-Mask's masks."""
         c = self.config.loss
         if self.config.model.head != "tsmask":
             return self.model.loss(batch, batch["tokens"], batch["actions"], batch["valid"], c.label_smoothing,
