@@ -126,6 +126,6 @@ def test_the_baseline_recipes_are_the_shipped_recipe_with_another_head(head):
     baseline.validate()
     differs = {k for k, v in baseline.flat().items() if shipped[k] != v}
     head_fields = {"head", "out", "aq_summary", "aux_weight", "binary_dims"}
-    decoding = {"temperature", "greedy"}                    # each family's own decoding, chosen on validation
+    decoding = {"temperature", "greedy", "execute"}         # each family's own decoding, chosen on validation
     assert differs <= head_fields | decoding, sorted(differs - head_fields - decoding)
     assert baseline.model.head == head and (baseline.model.binary_dims == "3") == (head == "regression")
