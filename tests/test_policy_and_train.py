@@ -258,6 +258,7 @@ def test_the_recipe_tables_levers_get_their_own_runs_and_its_base_is_the_2d_run(
     assert names["ema"] == "2d_lam0.5_aligned_sigma1.5_ema0.999_seed2"
     assert names["unroll_fill"] == "2d_lam0.5_aligned_sigma1.5_fill_seed2"
     assert names["second_stage"] == "2d_lam0.5_aligned_sigma1.5_stage3_seed2"
+    assert names["release_count"] == "2d_lam0.5_aligned_sigma1.5_releases_seed2"
     assert base.override(**TABLES["recipe"]["ema"]).optim.ema_decay == 0.999 and REFERENCE["recipe"] == "base"
 
 
@@ -338,6 +339,32 @@ def test_closed_loop_sweep_resumed_without_run_folders_takes_finished_runs_from_
     assert results["paired"]["lambda_0-lambda_0.5"]["average_success"]["differences"] == pytest.approx([0.25 - 0.9])
 
 
+def test_a_sweep_with_only_trains_those_variants_and_reports_the_others_kept_runs(tmp_path, monkeypatch):
+    import tsmask_lite.pipeline.evaluate as evaluate_module
+    from tsmask_lite.experiments.ablations import _without_only, closed_loop_tables
+
+    calls = []
+
+    def fake_evaluate(checkpoint, tasks, episodes, seed=0, **_):
+        calls.append(Path(checkpoint).parent.name)
+        return {"tasks": {t: 0.25 for t in tasks}, "failed_seeds": {t: [] for t in tasks},
+                "failures": {t: [] for t in tasks}}
+
+    monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
+    settings = {"eval_seed": 2000, "long_episodes": 3, "episodes": 2}
+    first = closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, only={"lambda_0"})
+    assert {v: r["seeds"] for v, r in first["variants"].items()} == {"lambda_0": [0], "lambda_0.5": [], "lambda_1": []}
+    assert len(calls) == 2 and first["paired"] == {}
+    calls.clear()
+    second = closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, only={"lambda_0.5"})
+    assert len(calls) == 2 and all("lam0.5" in c for c in calls)        # lambda 0's kept run is not redone
+    assert second["variants"]["lambda_0"]["seeds"] == [0] and set(second["paired"]) == {"lambda_0-lambda_0.5"}
+    with pytest.raises(ValueError, match="unknown variant"):
+        closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, only={"lambda_9"})
+    assert _without_only(["--table", "recipe", "--only", "a", "b", "--seeds", "0"]) == ["--table", "recipe", "--seeds", "0"]
+
+
 def test_tasks_field_restricts_training_to_those_tasks(tmp_path):
     from tsmask_lite.pipeline.train import split_datasets
 
@@ -393,6 +420,47 @@ def test_the_second_stage_approach_runs_from_the_first_release_to_the_next_grasp
     assert abs(approach[drawn].mean() - expected) < 0.02 and 0 < share < expected
     with pytest.raises(ValueError, match="second_stage_weight must be a positive number"):
         tiny_config(tmp_path, second_stage_weight=0.0).validate()
+
+
+def test_release_counts_count_the_gripper_releases_before_each_frame():
+    from tsmask_lite.pipeline.data import gripper_releases, release_counts
+
+    gripper = np.array([-1, 1, 1, -1, -1, 1, -1, -1], np.float32)       # grasp, release at 3, grasp, release at 6
+    actions = np.stack([np.zeros_like(gripper), gripper], axis=1)
+    assert gripper_releases(actions).tolist() == [3, 6]
+    # frame t counts the releases among a_0 ... a_{t-1}: the release executed at step 3 shows from frame 4
+    assert release_counts(actions).tolist() == [0, 0, 0, 0, 1, 1, 1, 2]
+    assert release_counts(actions[:1]).tolist() == [0]
+
+
+def test_a_release_count_policy_reads_the_releases_its_controller_counted(tmp_path):
+    from tsmask_lite.pipeline.data import DemonstrationDataset, release_counts
+
+    dataset = DemonstrationDataset(SAMPLE, release_count=True)
+    plain = DemonstrationDataset(SAMPLE)
+    assert dataset.frames["proprio"].shape[1] == plain.frames["proprio"].shape[1] + 1
+    first, n = dataset.firsts[0], len(dataset.episodes[0]["actions"])
+    np.testing.assert_array_equal(dataset.frames["proprio"][first:first + n, -1],
+                                  release_counts(dataset.episodes[0]["actions"]))
+    assert dataset.frames["proprio"][:, -1].max() >= 1                # the sample's episodes release the cube
+    policy = train(tiny_config(tmp_path / "run", steps=2, release_count=True), progress=False)
+    loaded, meta = TSMaskPolicy.load(tmp_path / "run" / "policy.safetensors")
+    assert loaded.release_count and meta["release_count"] and meta["vlm"]["proprio_dim"] == 5
+    with pytest.raises(ValueError, match="'releases' count"):
+        loaded.predict(observations(1), ["put the red cube in the bin"])
+    # the controller counts each environment's releases among the actions it returned, and feeds them
+    seen = []
+    policy.predict = lambda obs, text, generator: (seen.append([o["releases"] for o in obs]) or
+                                                   np.tile(chunk, (len(obs), 1, 1)))
+    policy.execute = 1
+    chunk = np.zeros((8, 4), np.float32)
+    controller = ChunkController(policy, batch=2)
+    for suction in (1, -1, 1, -1, -1):                                   # two releases in environment 0
+        chunk[:, -1] = suction
+        controller.act(observations(2), ["put the red cube in the bin"] * 2, active=[True, suction < 0])
+    assert seen == [[0], [0, 0], [1], [1, 0], [2, 0]] and controller.releases == [2, 0]
+    controller.reset(0)
+    assert controller.releases == [0, 0] and controller.gripper_on == [False, False]
 
 
 def test_torchrun_two_processes_stay_in_sync(tmp_path):

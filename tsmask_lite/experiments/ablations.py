@@ -5,8 +5,9 @@
 last-layer-only conditioning, which the paper does not show) and ``--table targets`` (this course's
 Gaussian neighbour-bin targets against the paper's plain one-hot cross-entropy) and ``--table recipe``
 (levers for a steadier recipe against the base recipe: an EMA of the weights, decay 0.999; a
-step-unroll pass that always back-fills at least one token; and the long tasks' windows from the first
-release to the next grasp sampled 3 times as often, ``DemonstrationDataset.second_stage_approach``). The base recipe is
+step-unroll pass that always back-fills at least one token; the long tasks' windows from the first
+release to the next grasp sampled 3 times as often, ``DemonstrationDataset.second_stage_approach``; and
+the gripper releases so far fed beside the proprioception, a memory of the stage, ``release_count``). The base recipe is
 ``TrainConfig``'s defaults, or the ``"train"`` section of ``--config FILE`` (for example
 ``configs/policy.json``), with ``--steps`` and ``--batch-size`` replacing its budget. Each variant is trained with the same
 reduced budget (``--steps``, ``--batch-size``) for every ``--seeds`` value into
@@ -24,7 +25,9 @@ layouts (``--eval-seed``) for every variant and seed. Seeds are taken in turn (e
 then of seed 1, ...) and the JSON is rewritten after each run, so an interrupted sweep keeps complete
 paired sets; a run's evaluation is kept in its folder and not repeated. The runs the ``--json`` file
 (and any ``--reuse`` files) already finished at the same budget are taken from it, so a sweep resumed
-in a fresh checkout, without ``runs/``, trains only what is missing.
+in a fresh checkout, without ``runs/``, trains only what is missing. ``--only VARIANT ...`` trains just
+those variants this time (the others are reported where a kept or earlier run has them): a sweep
+resumed in the order that matters most.
 """
 
 from __future__ import annotations
@@ -49,9 +52,10 @@ TABLES = {
     "bridge": {"layer_aligned": {"layer_aligned": True}, "last_layer": {"layer_aligned": False}},
     "targets": {"neighbour_bins": {"bin_sigma": 1.5}, "one_hot": {"bin_sigma": 0.0}},
     # levers for a steadier recipe, each against the base recipe as it is: an EMA of the weights, an unroll
-    # pass that back-fills at least one token, the long tasks' turn to their second cube sampled 3x as often
+    # pass that back-fills at least one token, the long tasks' turn to their second cube sampled 3x as often,
+    # the gripper releases so far beside the proprioception
     "recipe": {"base": {}, "ema": {"ema_decay": 0.999}, "unroll_fill": {"unroll_fill_at_least_one": True},
-               "second_stage": {"second_stage_weight": 3.0}},
+               "second_stage": {"second_stage_weight": 3.0}, "release_count": {"release_count": True}},
 }
 # the reference variant of each table (the paper's method): closed-loop differences are taken from it
 REFERENCE = {"masks": "2d", "unroll": "lambda_0.5", "bridge": "layer_aligned", "targets": "neighbour_bins",
@@ -92,7 +96,8 @@ def run_name(config: TrainConfig) -> str:
     bridge = "aligned" if config.model.layer_aligned else "lastlayer"
     levers = (f"_ema{config.optim.ema_decay:g}" if config.optim.ema_decay else "") + \
              ("_fill" if config.loss.unroll_fill_at_least_one else "") + \
-             (f"_stage{config.data.second_stage_weight:g}" if config.data.second_stage_weight != 1 else "")
+             (f"_stage{config.data.second_stage_weight:g}" if config.data.second_stage_weight != 1 else "") + \
+             ("_releases" if config.model.release_count else "")
     return (f"{config.loss.mask_scheme}_lam{config.loss.lam:g}_{bridge}_sigma{config.loss.bin_sigma:g}{levers}"
             f"_seed{config.seed}")
 
@@ -160,20 +165,30 @@ def long_stage_confusions(result: dict) -> int:
     return sum(stage_confusion(f) for task_failures in result["long_failures"].values() for f in task_failures)
 
 
+KEPT_EVALUATION = "closed_loop_eval.json"
+
+
+def _kept_evaluation(out: Path, eval_settings: dict) -> dict | None:
+    """The evaluation kept in run folder ``out`` at ``eval_settings``, or None (none kept, other
+    settings, or kept before the failures' diagnoses were recorded: evaluated again)."""
+    kept = out / KEPT_EVALUATION
+    if not kept.exists():
+        return None
+    record = json.loads(kept.read_text())
+    if record.get("settings") == eval_settings and "long_failures" in record["result"]:
+        return record["result"]
+    return None
+
+
 def _closed_loop_row(config: TrainConfig, eval_settings: dict, workers: int) -> dict:
     """Train ``config`` (resuming its run) and evaluate it, reusing an evaluation kept in its folder;
     returns the run's scores (average and long success, long stage confusions)."""
     out = Path(config.out)
-    kept = out / "closed_loop_eval.json"
-    result = None
-    if kept.exists():                   # kept before the failures' diagnoses were: evaluated again
-        record = json.loads(kept.read_text())
-        if record.get("settings") == eval_settings and "long_failures" in record["result"]:
-            result = record["result"]
+    result = _kept_evaluation(out, eval_settings)
     if result is None:
         train(config, progress=False, command=f"ablations --metric success {out.name}")
         result = closed_loop_evaluation(out / "policy.safetensors", workers=workers, **eval_settings)
-        write_json_atomic(kept, {"settings": eval_settings, "result": result})
+        write_json_atomic(out / KEPT_EVALUATION, {"settings": eval_settings, "result": result})
     return {"average_success": result["average_success"], "long_success": result["long_success"],
             "long_stage_confusions": long_stage_confusions(result)}
 
@@ -197,17 +212,21 @@ def scores_of_earlier_sweeps(paths: list[Path], budget: dict) -> dict[str, dict]
 
 def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], runs: Path, eval_settings: dict,
                        workers: int = 1, on_run: Callable[[dict], None] | None = None,
-                       earlier: dict[str, dict] | None = None) -> dict:
+                       earlier: dict[str, dict] | None = None, only: set[str] | None = None) -> dict:
     """Every variant of ``tables`` trained for every seed and evaluated by success (``closed_loop_evaluation``);
     a run shared by two tables (Table III's 2D, Table IV's lambda 0.5, the layer-aligned bridge) is
     trained and evaluated once. ``on_run(results)`` is called after each run with the results so far:
     ``paired`` holds, per table, each variant minus the table's reference, over the seeds every
     variant of that table has finished. A run named in ``earlier`` (``scores_of_earlier_sweeps``) takes
-    its scores from there and is neither trained nor evaluated; ``reused`` lists those runs."""
+    its scores from there and is neither trained nor evaluated; ``reused`` lists those runs. With
+    ``only``, a variant outside it is not trained: its runs appear only where ``earlier`` or a kept
+    evaluation in its run folder has them."""
     unknown = [t for t in tables if t not in TABLES]
     if unknown:
         raise ValueError(f"unknown table(s) {unknown}; expected some of {sorted(TABLES)}")
     variants = {v: o for t in tables for v, o in TABLES[t].items()}
+    if only is not None and not only <= set(variants):
+        raise ValueError(f"unknown variant(s) {sorted(only - set(variants))}; the tables have {sorted(variants)}")
     results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": [],
                                       "long_stage_confusions": []} for v in variants}, "paired": {}, "reused": []}
     done: dict[str, dict] = {}
@@ -219,6 +238,8 @@ def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], r
                 done[name] = earlier[name]
                 results["reused"].append(name)
             if name not in done:
+                if only is not None and variant not in only and _kept_evaluation(runs / name, eval_settings) is None:
+                    continue
                 done[name] = _closed_loop_row(config.override(out=str(runs / name)), eval_settings, workers)
             row = results["variants"][variant]
             row["runs"].append(name)
@@ -255,6 +276,17 @@ def closed_loop_paired(variants: dict, tables: list[str]) -> dict:
     return paired
 
 
+def _without_only(argv: list[str]) -> list[str]:
+    """The command line without ``--only`` and its variants: the command that reproduces the whole
+    table (``--only`` orders the work, it does not change a result)."""
+    kept, skipping = [], False
+    for arg in argv:
+        skipping = arg == "--only" or (skipping and not arg.startswith("--"))
+        if not skipping:
+            kept.append(arg)
+    return kept
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
     parser = argparse.ArgumentParser(prog="python -m tsmask_lite.experiments.ablations", description=__doc__,
@@ -280,8 +312,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reuse", type=Path, nargs="*", default=[],
                         help="with --metric success: earlier sweep JSONs whose finished runs at the same budget are "
                              "not trained again (--json itself is always read)")
+    parser.add_argument("--only", nargs="+", default=None, metavar="VARIANT",
+                        help="with --metric success: train only these variants this time (the others are "
+                             "reported where finished runs have them)")
     args = parser.parse_args(argv)
     require_writable(parser, [args.json], [args.runs])                      # before any variant trains
+    if args.only and args.metric != "success":
+        parser.error("--only goes with --metric success")
     if args.metric == "offline" and len(args.table) > 1:
         parser.error("--metric offline scores one --table at a time")
     for flag in ("long_episodes", "episodes"):
@@ -294,7 +331,7 @@ def main(argv: list[str] | None = None) -> None:
     base = base.override(data=args.data or base.data.path, steps=args.steps, batch_size=args.batch_size, threads=args.threads,
                                   warmup_steps=min(OptimConfig.warmup_steps, args.steps // 10 + 1),
                                   eval_every=args.steps, checkpoint_every=max(1, args.steps // 4))
-    command = "python -m tsmask_lite.experiments.ablations " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m tsmask_lite.experiments.ablations " + " ".join(_without_only(sys.argv[1:] if argv is None else argv))
     if args.metric == "success":
         settings = {"eval_seed": args.eval_seed, "long_episodes": args.long_episodes, "episodes": args.episodes}
         budget = {"steps": base.optim.steps, "batch_size": base.optim.batch_size, "warmup_steps": base.optim.warmup_steps,
@@ -308,7 +345,8 @@ def main(argv: list[str] | None = None) -> None:
                               for k, v in partial["variants"].items()}), flush=True)
 
         earlier = scores_of_earlier_sweeps([*args.reuse, args.json], budget)
-        closed_loop_tables(args.table, base, args.seeds, args.runs, settings, args.workers, on_run=write, earlier=earlier)
+        closed_loop_tables(args.table, base, args.seeds, args.runs, settings, args.workers, on_run=write, earlier=earlier,
+                           only=set(args.only) if args.only else None)
         return
     results = run_table(args.table[0], base, args.seeds, args.runs, args.episodes_per_task, args.workers)
     results["command"] = command

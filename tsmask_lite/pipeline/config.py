@@ -84,6 +84,7 @@ class ModelConfig:
     binary_dims: str = ""             # regression head: on/off command dimensions, "3" (LIBERO-mini's suction)
     backbone: str = "lite"            # "lite" (trained from scratch) or "hf:PATH", a Hugging Face causal LM
     lm_trainable_layers: int = 0      # with "hf:...": the LM's last layers trained (0: the LM stays frozen)
+    release_count: bool = False       # the proprioception also carries the gripper releases so far (not the paper)
 
 
 @dataclass

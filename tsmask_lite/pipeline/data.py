@@ -60,6 +60,23 @@ def load_episode(path: str | Path) -> dict[str, np.ndarray]:
     return data
 
 
+def gripper_releases(actions: np.ndarray) -> np.ndarray:
+    """The steps s of an episode's actions (n, D) at which the gripper command (the last dimension:
+    LIBERO-mini's suction, the dm_control hand's fingers; on when positive) goes from on at s - 1 to
+    off at s."""
+    on = np.asarray(actions)[:, -1] > 0
+    return np.flatnonzero(on[:-1] & ~on[1:]) + 1
+
+
+def release_counts(actions: np.ndarray) -> np.ndarray:
+    """For every frame t of an episode, the gripper releases among the actions executed before it
+    (a_0 ... a_{t-1}): what ``ChunkController`` counts while the policy runs."""
+    counts = np.zeros(len(actions), dtype=np.float32)
+    for s in gripper_releases(actions):
+        counts[s + 1:] += 1
+    return counts
+
+
 def manifest_fingerprint(manifest: dict) -> str:
     """SHA-256 of a dataset manifest without its ``command``: it changes when the episodes, their
     settings or the normaliser change, not when the same data are collected by another command line."""
@@ -72,14 +89,16 @@ class DemonstrationDataset(torch.utils.data.Dataset):
 
     Item: one (3, H, W) uint8 image per camera in ``cameras``; ``instruction_ids``, ``instruction_padding``;
     ``proprio`` (P,) float; ``actions`` (T, D) normalised to [-1, 1]; ``tokens`` (T, D) int64;
-    ``valid`` (T,) bool, False on padding past the episode end. ``batch(indices)`` gathers many
+    ``valid`` (T,) bool, False on padding past the episode end. With ``release_count``, ``proprio``
+    ends with one more value: the frame's ``release_counts`` (the gripper releases so far, a memory
+    of the episode's stage that one frame does not show). ``batch(indices)`` gathers many
     windows at once (the training loop's fast path); ``select(entry)`` keeps a subset of the
     manifest's episodes (for example a held-out validation split).
     """
 
     def __init__(self, root: str | Path, T: int = 8, only_successful: bool = True,
-                 select: Callable[[dict], bool] | None = None) -> None:
-        self.root, self.T = Path(root), T
+                 select: Callable[[dict], bool] | None = None, release_count: bool = False) -> None:
+        self.root, self.T, self.release_count = Path(root), T, release_count
         manifest_path = self.root / "manifest.json"
         try:
             self.manifest = json.loads(manifest_path.read_text())
@@ -112,6 +131,9 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         self.start = np.repeat(firsts, lengths)                              # first frame of each frame's episode
         self.end = self.start + lengths[self.episode_of]                     # one past its last frame
         self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in (*self.cameras, "proprio")}
+        if release_count:
+            counts = np.concatenate([release_counts(ep["actions"]) for ep in self.episodes])
+            self.frames["proprio"] = np.concatenate([self.frames["proprio"], counts[:, None]], axis=1)
         for ep, first, n in zip(self.episodes, firsts, lengths):
             ep.update({k: v[first:first + n] for k, v in self.frames.items()})   # views: one copy of the images in memory
         self.actions = self.normalizer.normalize(
@@ -148,15 +170,15 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         return {k: v[0] for k, v in self.batch([item]).items()}
 
     def second_stage_approach(self) -> np.ndarray:
-        """True at the frames of each two-stage (``long/``) episode from its first release (the suction
-        command, the action's last dimension, going from on to off) to the next grasp: where the policy
-        must see in the scene that the first stage is done and turn to the second cube."""
+        """True at the frames of each two-stage (``long/``) episode from its first release (``releases``)
+        to the next grasp: where the policy must see in the scene that the first stage is done and
+        turn to the second cube."""
         approach = np.zeros(len(self), dtype=bool)
         for entry, episode, first in zip(self.entries, self.episodes, self.firsts):
             if not entry["task"].startswith("long/"):
                 continue
             on = episode["actions"][:, -1] > 0
-            releases = np.flatnonzero(on[:-1] & ~on[1:]) + 1               # the first step with suction off
+            releases = gripper_releases(episode["actions"])
             if releases.size:
                 grasps = np.flatnonzero(on[releases[0]:])
                 end = releases[0] + (grasps[0] if grasps.size else len(on) - releases[0])

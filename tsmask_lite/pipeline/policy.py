@@ -54,9 +54,11 @@ class TSMaskPolicy:
 
     def __init__(self, model: nn.Module, normalizer: ActionNormalizer, words: WordTokenizer | InstructionTable,
                  num_iters: int = 8, execute: int = 4, greedy: bool = False, temperature: float = 1.0,
-                 runtime: str = "torch") -> None:
+                 runtime: str = "torch", release_count: bool = False) -> None:
         """``runtime="onnx"`` decodes through ONNX Runtime (``onnx_decoding.py``: the same tokens, faster;
-        needs the ``onnx`` extra); it is how this process runs the model, not part of the checkpoint."""
+        needs the ``onnx`` extra); it is how this process runs the model, not part of the checkpoint.
+        ``release_count``: the model was trained with ``DemonstrationDataset(release_count=True)`` and
+        reads each observation's ``releases`` (which ``ChunkController`` counts) after its ``proprio``."""
         T, D = model.T, model.D
         if runtime not in RUNTIMES:
             raise ValueError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
@@ -70,7 +72,7 @@ class TSMaskPolicy:
         self.normalizer, self.words = normalizer, words
         self.tokenizer = UniformActionTokenizer(model.num_bins)
         self.num_iters, self.execute, self.greedy, self.temperature = num_iters, execute, greedy, temperature
-        self.runtime = runtime
+        self.runtime, self.release_count = runtime, release_count
         self.onnx = OnnxReMask(model) if runtime == "onnx" else None
 
     @property
@@ -105,6 +107,11 @@ class TSMaskPolicy:
                                  f"{images.shape[1:]}")
             batch[cam] = torch.from_numpy(images).permute(0, 3, 1, 2).contiguous()
         proprio = np.stack([np.asarray(o["proprio"], dtype=np.float32) for o in observations])
+        if self.release_count:
+            if any("releases" not in o for o in observations):
+                raise ValueError("this policy reads the gripper releases so far: give each observation a "
+                                 "'releases' count (ChunkController keeps it)")
+            proprio = np.concatenate([proprio, [[o["releases"]] for o in observations]], axis=1, dtype=np.float32)
         if not np.isfinite(proprio).all():
             raise ValueError("observation 'proprio' contains NaN or inf")
         batch["proprio"] = torch.from_numpy(proprio)
@@ -142,6 +149,7 @@ class TSMaskPolicy:
                     "words": self.words.to_dict(),
                     "decoding": {"num_iters": self.num_iters, "execute": self.execute, "greedy": self.greedy,
                                  "temperature": self.temperature},
+                    **({"release_count": True} if self.release_count else {}),
                     "code_version": code_version(), "training": dict(training or {})}
         return save_checkpoint(path, self.model.state_dict(), metadata)
 
@@ -161,7 +169,8 @@ class TSMaskPolicy:
             normalizer = ActionNormalizer.from_dict(meta["normalizer"])
         except (KeyError, TypeError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint {path} does not match this code's TS-Mask policy: {exc}") from exc
-        return cls(model, normalizer, words, **{**meta["decoding"], **decoding}), meta
+        return cls(model, normalizer, words, release_count=bool(meta.get("release_count", False)),
+                   **{**meta["decoding"], **decoding}), meta
 
 
 class ChunkController:
@@ -169,18 +178,22 @@ class ChunkController:
     refilled with the first ``policy.execute`` actions of a fresh chunk when it runs empty.
 
     ``act(observations, instructions)`` returns one action per environment (B, D); ``chunks``
-    keeps the last full chunk predicted per environment (for drawing the predicted path).
+    keeps the last full chunk predicted per environment (for drawing the predicted path);
+    ``releases`` counts each environment's gripper releases (``data.gripper_releases``) among the
+    actions it returned this episode, which a ``release_count`` policy reads.
     """
 
     def __init__(self, policy: TSMaskPolicy, batch: int, generator: torch.Generator | None = None) -> None:
         self.policy, self.generator = policy, generator
         self.queues: list[list[np.ndarray]] = [[] for _ in range(batch)]
         self.chunks: list[np.ndarray | None] = [None] * batch
+        self.releases, self.gripper_on = [0] * batch, [False] * batch
         self.decodes = 0
 
     def reset(self, index: int) -> None:
-        """Forget environment ``index``'s queue (at the start of its episode)."""
+        """Forget environment ``index``'s queue and releases (at the start of its episode)."""
         self.queues[index], self.chunks[index] = [], None
+        self.releases[index], self.gripper_on[index] = 0, False
 
     def act(self, observations: Sequence[Mapping[str, np.ndarray]], instructions: Sequence[str],
             active: Sequence[bool] | None = None) -> np.ndarray:
@@ -188,12 +201,17 @@ class ChunkController:
         active = [True] * len(self.queues) if active is None else list(active)
         need = [i for i, q in enumerate(self.queues) if active[i] and not q]
         if need:
-            chunks = self.policy.predict([observations[i] for i in need], [instructions[i] for i in need],
-                                         self.generator)
+            chunks = self.policy.predict([{**observations[i], "releases": self.releases[i]} for i in need],
+                                         [instructions[i] for i in need], self.generator)
             self.decodes += 1
             for i, chunk in zip(need, chunks):
                 self.chunks[i] = chunk
                 self.queues[i] = list(chunk[:self.policy.execute])
         dim = self.policy.normalizer.dim
-        return np.stack([self.queues[i].pop(0) if active[i] else np.zeros(dim, np.float32)
-                         for i in range(len(self.queues))])
+        actions = np.stack([self.queues[i].pop(0) if active[i] else np.zeros(dim, np.float32)
+                            for i in range(len(self.queues))])
+        for i in np.flatnonzero(active):
+            on = bool(actions[i, -1] > 0)
+            self.releases[i] += self.gripper_on[i] and not on
+            self.gripper_on[i] = on
+        return actions

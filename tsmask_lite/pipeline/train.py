@@ -118,10 +118,11 @@ def split_datasets(config: TrainConfig) -> tuple[DemonstrationDataset, Demonstra
     def wanted(entry: dict) -> bool:
         return not tasks or entry["task"] in tasks
 
-    T = config.model.T
-    train = DemonstrationDataset(d.path, T=T, select=lambda e: wanted(e) and episode_number(e) >= held)
-    val = (DemonstrationDataset(d.path, T=T, select=lambda e: wanted(e) and episode_number(e) < held)
-           if held else None)
+    T, counts = config.model.T, config.model.release_count
+    train = DemonstrationDataset(d.path, T=T, select=lambda e: wanted(e) and episode_number(e) >= held,
+                                 release_count=counts)
+    val = (DemonstrationDataset(d.path, T=T, select=lambda e: wanted(e) and episode_number(e) < held,
+                                release_count=counts) if held else None)
     return train, val
 
 
@@ -152,7 +153,8 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
     else:
         model = BaselineModel(LiteVLM(vlm), HeadConfig(m.head, m.T, D, m.width, m.num_layers, m.num_heads,
                                                        binary_dims=parse_dims(m.binary_dims)))
-    return TSMaskPolicy(model, dataset.normalizer, dataset.words, **dataclasses.asdict(config.decoding))
+    return TSMaskPolicy(model, dataset.normalizer, dataset.words, release_count=dataset.release_count,
+                        **dataclasses.asdict(config.decoding))
 
 
 @torch.no_grad()
@@ -173,7 +175,7 @@ def _hf_policy(config: TrainConfig, dataset: DemonstrationDataset, vlm: VLMConfi
                           num_aq=len(backbone.aq_index))
     dataset.use_instruction_tokenizer(words)
     return TSMaskPolicy(TSMaskModel(backbone, ActionExpert(expert)), dataset.normalizer, words,
-                        **dataclasses.asdict(config.decoding))
+                        release_count=dataset.release_count, **dataclasses.asdict(config.decoding))
 
 
 def validation_metrics(policy: TSMaskPolicy, dataset: DemonstrationDataset, windows: int, seed: int = 0) -> dict:
