@@ -175,6 +175,21 @@ def test_dmc_experts_solve_their_tasks(name, seeds):
         assert ok and steps < 250 and total > 9, (name, seed, steps, total)
 
 
+def test_dmc_place_expert_goes_down_half_closed_and_misses_the_pedestal():
+    """Layout 12: the open hand's fingertip landed on the pedestal beside the brick and the grasp failed."""
+    from tsmask_lite.envs.dmc import DmcExpert, make_dmc
+
+    env = make_dmc("dmc/place_brick", seed=0, render=False)
+    env.random_state.seed(12)
+    timestep, expert, at_grasp = env.reset(), DmcExpert(env), None
+    while not timestep.last():
+        timestep = env.step(expert.act(env.physics))
+        if expert.phase == "close" and at_grasp is None:
+            at_grasp = env.physics.bind(env.task.hand.joints).qpos.copy()
+    assert at_grasp is not None and np.allclose(at_grasp, DmcExpert.PRESHAPE, atol=0.1), at_grasp
+    assert env.succeeded
+
+
 def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
     """One camera, 9-D joint-velocity actions, 32-pixel images: properties of the suite, not constants."""
     import json

@@ -156,6 +156,7 @@ assert all(bool(e["success"]) for e in recorded.values())
 # actuators' range, so the hand keeps its direction when one joint is at its speed limit.
 #
 # The phases: above the brick, down, close the fingers, then lift, or carry and lower onto the pedestal, open.
+# Until the grasp the fingers are held half closed: an open Jaco hand's fingertips reach about 9 cm from the pinch site.
 # Demonstrations add DART noise to the six arm joint velocities (never to the fingers) and record the clean
 # command, so the data show recoveries.
 
@@ -167,9 +168,10 @@ for name, row in check["tasks"].items():
 assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in check["tasks"].values())
 
 # %% [markdown]
-# Placing is the hard one: the arm stops against the pedestal before the grasp (the expert then tries the
-# other of the two hand turns that grasp the brick), or the brick slips out of the three fingers while it is
-# carried. The policy is trained on the successful demonstrations only.
+# Placing is the hard one. With the hand open, a fingertip landed on the pedestal beside the brick on a quarter
+# of the layouts; half closed, the failures left are bricks lying against the pedestal, paths that pass over it
+# too low, and bricks that slip out of the three fingers while carried. The policy is trained on the successful
+# demonstrations only.
 #
 # ## Step 4 · What the actions look like
 #

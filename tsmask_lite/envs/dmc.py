@@ -153,7 +153,9 @@ class DmcExpert:
 
     Every step solves inverse kinematics for a pinch-site goal (hand pointing down, turned to the
     brick's yaw) at most 5 cm from where the hand is, and commands the arm joints' velocities
-    towards the solution (scaled as a whole into the actuators' range). Fingers open at -5 and close at +5.
+    towards the solution (scaled as a whole into the actuators' range). Fingers close at +5 and open at
+    -5 to let go; while the hand approaches and goes down they are held half closed (``PRESHAPE``),
+    since the open hand's fingertips reach about 9 cm out and land on the pedestal beside the brick.
     A brick that drops out of the hand is grasped again. An arm that stops short of its goal (it
     rests against the pedestal or the brick) takes the other of the two turns that grasp the brick.
     """
@@ -164,6 +166,8 @@ class DmcExpert:
     CARRY_STEP = 0.015       # the held brick moves in smaller steps (a fast swing shakes it loose)
     AIM_TOLERANCE = 0.1      # rad: the hand turned to the brick before it goes down
     STUCK_STEPS, STUCK_M = 15, 0.002   # the pinch site moved less than this over that many steps: stuck
+    PRESHAPE = 0.8           # finger joint position (rad) before the grasp: 0.16 is open, about 1.2 holds a brick
+    FINGER_GAIN = 20.0       # finger velocity per radian from PRESHAPE
 
     def __init__(self, env: DmcEnvironment) -> None:
         self.task = env.task
@@ -258,7 +262,8 @@ class DmcExpert:
         held = self.phase in ("lift", "carry", "lower")
         if held and tcp[2] - brick[2] > 0.05:                      # dropped: grasp again
             self._go("above")
-        fingers, max_step = -5.0, None
+        preshape = np.clip(self.FINGER_GAIN * (self.PRESHAPE - physics.bind(self.task.hand.joints).qpos), -5.0, 5.0)
+        fingers, max_step = preshape, None
         if self.phase == "above":
             if self.aim_pending:
                 self._aim(physics)
@@ -296,10 +301,10 @@ class DmcExpert:
             if self.steps - self.since > 15:
                 self._go("away")
         if self.phase == "away":
-            goal = self._target(physics) + [0, 0, 0.25]
+            goal, fingers = self._target(physics) + [0, 0, 0.25], -5.0
         if self.phase in ("above", "down"):
             self._unstick(tcp, goal)
-        return np.concatenate([self._arm(physics, goal, self.quat, max_step), np.full(3, fingers)])
+        return np.concatenate([self._arm(physics, goal, self.quat, max_step), np.broadcast_to(fingers, 3)])
 
 
 def pinch_path(env: DmcEnvironment, chunk: np.ndarray) -> np.ndarray:
