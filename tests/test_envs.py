@@ -175,12 +175,14 @@ def test_dmc_experts_solve_their_tasks(name, seeds):
         assert ok and steps < 250 and total > 9, (name, seed, steps, total)
 
 
-def test_dmc_place_expert_goes_down_half_closed_and_misses_the_pedestal():
-    """Layout 12: the open hand's fingertip landed on the pedestal beside the brick and the grasp failed."""
+@pytest.mark.parametrize("seed", [12, 61])
+def test_dmc_place_expert_goes_down_half_closed_and_misses_the_pedestal(seed):
+    """Layout 12: the open hand's fingertip landed on the pedestal beside the brick and the grasp failed;
+    layout 61: the path straight to the brick passed over the pedestal low enough for a finger to hit it."""
     from tsmask_lite.envs.dmc import DmcExpert, make_dmc
 
     env = make_dmc("dmc/place_brick", seed=0, render=False)
-    env.random_state.seed(12)
+    env.random_state.seed(seed)
     timestep, expert, at_grasp = env.reset(), DmcExpert(env), None
     while not timestep.last():
         timestep = env.step(expert.act(env.physics))

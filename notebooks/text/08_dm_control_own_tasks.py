@@ -169,9 +169,10 @@ assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in c
 
 # %% [markdown]
 # Placing is the hard one. With the hand open, a fingertip landed on the pedestal beside the brick on a quarter
-# of the layouts; half closed, the failures left are bricks lying against the pedestal, paths that pass over it
-# too low, and bricks that slip out of the three fingers while carried. The policy is trained on the successful
-# demonstrations only.
+# of the layouts; so the fingers stay half closed until the grasp, and the hand travels to the brick above the
+# pedestal's height. The failures left include bricks lying against the pedestal, bricks that slip out of the
+# three fingers while carried, and episodes that run out of their 250 steps. The policy is trained on the
+# successful demonstrations only.
 #
 # ## Step 4 · What the actions look like
 #

@@ -155,7 +155,9 @@ class DmcExpert:
     brick's yaw) at most 5 cm from where the hand is, and commands the arm joints' velocities
     towards the solution (scaled as a whole into the actuators' range). Fingers close at +5 and open at
     -5 to let go; while the hand approaches and goes down they are held half closed (``PRESHAPE``),
-    since the open hand's fingertips reach about 9 cm out and land on the pedestal beside the brick.
+    since the open hand's fingertips reach about 9 cm out and land on the pedestal beside the brick;
+    on the way to the brick the place plan keeps the hand ``TRAVEL_CLEARANCE`` above the pedestal's
+    target (a path straight to the brick can pass over the pedestal low enough for a finger to hit it).
     A brick that drops out of the hand is grasped again. An arm that stops short of its goal (it
     rests against the pedestal or the brick) takes the other of the two turns that grasp the brick.
     """
@@ -167,6 +169,7 @@ class DmcExpert:
     AIM_TOLERANCE = 0.1      # rad: the hand turned to the brick before it goes down
     STUCK_STEPS, STUCK_M = 15, 0.002   # the pinch site moved less than this over that many steps: stuck
     PRESHAPE = 0.8           # finger joint position (rad) before the grasp: 0.16 is open, about 1.2 holds a brick
+    TRAVEL_CLEARANCE = 0.08  # place: the hand travels to the brick at least this high above the pedestal's target
     FINGER_GAIN = 20.0       # finger velocity per radian from PRESHAPE
 
     def __init__(self, env: DmcEnvironment) -> None:
@@ -304,6 +307,8 @@ class DmcExpert:
             goal, fingers = self._target(physics) + [0, 0, 0.25], -5.0
         if self.phase in ("above", "down"):
             self._unstick(tcp, goal)
+        if self.phase == "above" and self.plan == "place" and np.linalg.norm((goal - tcp)[:2]) > 0.03:
+            goal = np.append(goal[:2], max(goal[2], self._target(physics)[2] + self.TRAVEL_CLEARANCE))
         return np.concatenate([self._arm(physics, goal, self.quat, max_step), np.broadcast_to(fingers, 3)])
 
 
