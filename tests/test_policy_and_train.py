@@ -290,8 +290,10 @@ def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pa
     assert {c[1]: c[2] for c in calls} == {tuple(list_tasks("long")): 3,
                                            tuple(t for t in list_tasks() if t.split("/")[0] in
                                                  ("spatial", "object", "goal")): 2}
-    # seeds are taken in turn, so a sweep killed after seed 0 holds a complete paired set
-    assert snapshots[2] == {"lambda_0": [0], "lambda_0.5": [0], "lambda_1": [0]}
+    # seeds are taken in turn, so a sweep killed after seed 0 holds a complete paired set (the first
+    # snapshot is what was there before any run: nothing)
+    assert snapshots[0] == {"lambda_0": [], "lambda_0.5": [], "lambda_1": []}
+    assert snapshots[3] == {"lambda_0": [0], "lambda_0.5": [0], "lambda_1": [0]} and len(snapshots) == 7
     paired = results["paired"]["lambda_0-lambda_0.5"]
     assert paired["seeds"] == [0, 1] and paired["average_success"]["differences"] == pytest.approx([0.1, 0.1])
     assert paired["mean"] == pytest.approx(0.1) and set(results["paired"]) == {"lambda_0-lambda_0.5", "lambda_1-lambda_0.5"}
@@ -360,6 +362,11 @@ def test_a_sweep_with_only_trains_those_variants_and_reports_the_others_kept_run
     second = closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, only={"lambda_0.5"})
     assert len(calls) == 2 and all("lam0.5" in c for c in calls)        # lambda 0's kept run is not redone
     assert second["variants"]["lambda_0"]["seeds"] == [0] and set(second["paired"]) == {"lambda_0-lambda_0.5"}
+    # a sweep that trains nothing new still reports every finished run, from the start
+    snapshots = []
+    closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, only={"lambda_1"},
+                       on_run=lambda r: snapshots.append({k: list(v["seeds"]) for k, v in r["variants"].items()}))
+    assert snapshots[0] == {"lambda_0": [0], "lambda_0.5": [0], "lambda_1": []}
     with pytest.raises(ValueError, match="unknown variant"):
         closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, only={"lambda_9"})
     assert _without_only(["--table", "recipe", "--only", "a", "b", "--seeds", "0"]) == ["--table", "recipe", "--seeds", "0"]

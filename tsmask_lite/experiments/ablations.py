@@ -215,40 +215,52 @@ def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], r
                        earlier: dict[str, dict] | None = None, only: set[str] | None = None) -> dict:
     """Every variant of ``tables`` trained for every seed and evaluated by success (``closed_loop_evaluation``);
     a run shared by two tables (Table III's 2D, Table IV's lambda 0.5, the layer-aligned bridge) is
-    trained and evaluated once. ``on_run(results)`` is called after each run with the results so far:
-    ``paired`` holds, per table, each variant minus the table's reference, over the seeds every
-    variant of that table has finished. A run named in ``earlier`` (``scores_of_earlier_sweeps``) takes
-    its scores from there and is neither trained nor evaluated; ``reused`` lists those runs. With
-    ``only``, a variant outside it is not trained: its runs appear only where ``earlier`` or a kept
-    evaluation in its run folder has them."""
+    trained and evaluated once. Runs named in ``earlier`` (``scores_of_earlier_sweeps``; listed in
+    ``reused``) and runs with an evaluation kept in their folder are counted first, neither trained
+    nor evaluated; the others are then trained in turn (every variant of the first seed, then of the
+    next), or, with ``only``, just those of its variants. ``on_run(results)`` is called with the
+    results so far once those are counted and after each run: ``paired`` holds, per table, each
+    variant minus the table's reference, over the seeds both have finished."""
     unknown = [t for t in tables if t not in TABLES]
     if unknown:
         raise ValueError(f"unknown table(s) {unknown}; expected some of {sorted(TABLES)}")
     variants = {v: o for t in tables for v, o in TABLES[t].items()}
     if only is not None and not only <= set(variants):
         raise ValueError(f"unknown variant(s) {sorted(only - set(variants))}; the tables have {sorted(variants)}")
-    results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": [],
-                                      "long_stage_confusions": []} for v in variants}, "paired": {}, "reused": []}
+    plan = [(seed, variant, base.override(**overrides, seed=seed)) for seed in seeds
+            for variant, overrides in variants.items()]
     done: dict[str, dict] = {}
-    for seed in seeds:
-        for variant, overrides in variants.items():
-            config = base.override(**overrides, seed=seed)
+    reused: list[str] = []
+    for _, _, config in plan:                 # what earlier sweeps and kept evaluations already hold
+        name = run_name(config)
+        if name in (earlier or {}) and name not in done:
+            done[name] = earlier[name]
+            reused.append(name)
+        elif name not in done and _kept_evaluation(runs / name, eval_settings) is not None:
+            done[name] = _closed_loop_row(config.override(out=str(runs / name)), eval_settings, workers)
+
+    def report() -> dict:
+        results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": [],
+                                          "long_stage_confusions": []} for v in variants}, "reused": reused}
+        for seed, variant, config in plan:
             name = run_name(config)
-            if name in (earlier or {}) and name not in done:
-                done[name] = earlier[name]
-                results["reused"].append(name)
-            if name not in done:
-                if only is not None and variant not in only and _kept_evaluation(runs / name, eval_settings) is None:
-                    continue
-                done[name] = _closed_loop_row(config.override(out=str(runs / name)), eval_settings, workers)
-            row = results["variants"][variant]
-            row["runs"].append(name)
-            row["seeds"].append(seed)
-            for metric in ("average_success", "long_success", "long_stage_confusions"):
-                row[metric].append(done[name][metric])
-            results["paired"] = closed_loop_paired(results["variants"], tables)
-            if on_run is not None:
-                on_run(results)
+            if name in done:
+                row = results["variants"][variant]
+                row["runs"].append(name)
+                row["seeds"].append(seed)
+                for metric in ("average_success", "long_success", "long_stage_confusions"):
+                    row[metric].append(done[name][metric])
+        results["paired"] = closed_loop_paired(results["variants"], tables)
+        if on_run is not None:
+            on_run(results)
+        return results
+
+    results = report()
+    for _, variant, config in plan:
+        name = run_name(config)
+        if name not in done and (only is None or variant in only):
+            done[name] = _closed_loop_row(config.override(out=str(runs / name)), eval_settings, workers)
+            results = report()
     return results
 
 
