@@ -309,9 +309,10 @@ def test_closed_loop_ablation_evaluates_each_run_once_on_the_same_layouts_and_pa
         closed_loop_tables(["nope"], base, [0], tmp_path / "runs", settings)
 
 
-def test_closed_loop_sweep_resumed_without_run_folders_takes_finished_runs_from_earlier_json(tmp_path, monkeypatch):
+@pytest.fixture
+def evaluated_runs(monkeypatch):
+    """The folder names of the runs that closed-loop sweeps evaluate, each at 25% success (no environment)."""
     import tsmask_lite.pipeline.evaluate as evaluate_module
-    from tsmask_lite.experiments.ablations import closed_loop_tables, run_name, scores_of_earlier_sweeps
 
     calls = []
 
@@ -321,6 +322,13 @@ def test_closed_loop_sweep_resumed_without_run_folders_takes_finished_runs_from_
                 "failures": {t: [] for t in tasks}}
 
     monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    return calls
+
+
+def test_closed_loop_sweep_resumed_without_run_folders_takes_finished_runs_from_earlier_json(tmp_path, evaluated_runs):
+    from tsmask_lite.experiments.ablations import closed_loop_tables, run_name, scores_of_earlier_sweeps
+
+    calls = evaluated_runs
     base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
     settings = {"eval_seed": 2000, "long_episodes": 3, "episodes": 2}
     budget = {"steps": 2, **settings}
@@ -341,18 +349,10 @@ def test_closed_loop_sweep_resumed_without_run_folders_takes_finished_runs_from_
     assert results["paired"]["lambda_0-lambda_0.5"]["average_success"]["differences"] == pytest.approx([0.25 - 0.9])
 
 
-def test_a_sweep_with_only_trains_those_variants_and_reports_the_others_kept_runs(tmp_path, monkeypatch):
-    import tsmask_lite.pipeline.evaluate as evaluate_module
+def test_a_sweep_with_only_trains_those_variants_and_reports_the_others_kept_runs(tmp_path, evaluated_runs):
     from tsmask_lite.experiments.ablations import _without_only, closed_loop_tables
 
-    calls = []
-
-    def fake_evaluate(checkpoint, tasks, episodes, seed=0, **_):
-        calls.append(Path(checkpoint).parent.name)
-        return {"tasks": {t: 0.25 for t in tasks}, "failed_seeds": {t: [] for t in tasks},
-                "failures": {t: [] for t in tasks}}
-
-    monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    calls = evaluated_runs
     base = tiny_config(tmp_path, steps=2, checkpoint_every=2, val_windows=16)
     settings = {"eval_seed": 2000, "long_episodes": 3, "episodes": 2}
     first = closed_loop_tables(["unroll"], base, [0], tmp_path / "runs", settings, only={"lambda_0"})
