@@ -189,6 +189,11 @@ def _closed_loop_row(config: TrainConfig, eval_settings: dict, workers: int) -> 
         train(config, progress=False, command=f"ablations --metric success {out.name}")
         result = closed_loop_evaluation(out / "policy.safetensors", workers=workers, **eval_settings)
         write_json_atomic(out / KEPT_EVALUATION, {"settings": eval_settings, "result": result})
+    return _scores(result)
+
+
+def _scores(result: dict) -> dict:
+    """A closed-loop evaluation's average and long success and long stage confusions."""
     return {"average_success": result["average_success"], "long_success": result["long_success"],
             "long_stage_confusions": long_stage_confusions(result)}
 
@@ -236,8 +241,8 @@ def closed_loop_tables(tables: list[str], base: TrainConfig, seeds: list[int], r
         if name in (earlier or {}) and name not in done:
             done[name] = earlier[name]
             reused.append(name)
-        elif name not in done and _kept_evaluation(runs / name, eval_settings) is not None:
-            done[name] = _closed_loop_row(config.override(out=str(runs / name)), eval_settings, workers)
+        elif name not in done and (kept := _kept_evaluation(runs / name, eval_settings)) is not None:
+            done[name] = _scores(kept)
 
     def report() -> dict:
         results: dict = {"variants": {v: {"runs": [], "seeds": [], "average_success": [], "long_success": [],
