@@ -84,7 +84,7 @@ def test_demonstrations_differ_between_seeds():
 
 
 @pytest.mark.parametrize("task, cameras, size", [("object/red_cube_in_bin", ["front", "wrist"], 64),
-                                                  ("dmc/reach_site", ["front"], 84)])
+                                                  ("dmc/reach_site", ["front", "left"], 84)])
 def test_env_bench_writes_its_numbers(tmp_path, task, cameras, size):
     import json
 
@@ -144,8 +144,12 @@ def test_dmc_tasks_keep_dm_controls_task_reward_and_add_instruction_and_proprio(
     env = make("dmc/reach_site", seed=3)
     reference = manipulation.load("reach_site_vision", seed=3)
     ts, ts_ref = env.reset(), reference.reset()
-    assert set(ts.observation) == {"front", "proprio"}
-    assert ts.observation["front"].shape == (84, 84, 3) and ts.observation["front"].dtype == np.uint8
+    assert set(ts.observation) == {"front", "left", "proprio"}
+    for view in ("front", "left"):
+        assert ts.observation[view].shape == (84, 84, 3) and ts.observation[view].dtype == np.uint8
+    from dm_control.manipulation.shared import cameras
+    for spec in (cameras.FRONT_CLOSE, cameras.LEFT_CLOSE):     # dm_control's own cameras, where it puts them
+        np.testing.assert_allclose(env.physics.model.camera(spec.name).pos, spec.pos)
     assert ts.observation["proprio"].shape == (24,) and env.action_spec().shape == (9,)
     assert env.task.instruction == "move the hand to the red target"
     np.testing.assert_array_equal(env.physics.data.qpos, reference.physics.data.qpos)   # the same layout
@@ -206,23 +210,24 @@ def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
     from tsmask_lite.pipeline.train import train
     from tsmask_lite.pipeline.viewer import _Scene
 
-    assert interface("dmc/reach_site") == DMC and DMC.cameras == ("front",) and DMC.action_dim == 9
+    assert interface("dmc/reach_site") == DMC and DMC.cameras == ("front", "left") and DMC.action_dim == 9
     with pytest.raises(ValueError, match="cannot share one dataset"):
         collect(tmp_path / "mixed", ["dmc/reach_site", "object/red_cube_in_bin"], episodes=1, seed=0)
     manifest = collect(tmp_path / "d", ["dmc/reach_site"], episodes=2, seed=0, image_size=32)
-    assert manifest["cameras"] == ["front"] and manifest["action_dim"] == 9
+    assert manifest["cameras"] == ["front", "left"] and manifest["action_dim"] == 9
     data = DemonstrationDataset(tmp_path / "d", T=4)
-    assert data.cameras == ("front",) and data.actions.shape[1] == 9 and set(data.batch([0])) >= {"front", "valid"}
+    assert data.cameras == ("front", "left") and data.actions.shape[1] == 9
+    assert set(data.batch([0])) >= {"front", "left", "valid"}
     assert "wrist" not in data.batch([0])
     policy = train(tiny_config(tmp_path / "run", data=str(tmp_path / "d"), steps=2, T=4), progress=False)
-    assert policy.cameras == ("front",) and policy.image_size == 32
+    assert policy.cameras == ("front", "left") and policy.image_size == 32
     checkpoint = tmp_path / "run" / "policy.safetensors"
     assert trained_tasks(checkpoint) == ["dmc/reach_site"]
     summary = evaluate(checkpoint, ["dmc/reach_site"], 1, rollouts=tmp_path / "roll", progress=False)
     assert summary["suites"].keys() == {"dmc"} and summary["episodes"] == 1
     assert summary["mean_return"]["dmc/reach_site"] >= 0
     rollout = np.load(next((tmp_path / "roll").glob("*.npz")))
-    assert rollout["front"].shape[1:] == (32, 32, 3) and rollout["actions"].shape[1] == 9
+    assert rollout["front"].shape[1:] == rollout["left"].shape[1:] == (32, 32, 3) and rollout["actions"].shape[1] == 9
     assert rollout["predicted_path"].shape == (len(rollout["actions"]), 5, 3)       # T = 4: the pinch site's path
     bench_main(["--checkpoint", str(checkpoint), "--repeats", "1", "--json", str(tmp_path / "bench.json")])
     bench = json.loads((tmp_path / "bench.json").read_text())

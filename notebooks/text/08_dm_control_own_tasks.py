@@ -23,7 +23,7 @@
 #
 # **You will learn**
 # 1. the three `dmc` tasks, their rewards, and how success is defined from a reward;
-# 2. what changes for a real arm: 9-D joint-velocity actions, one camera, a three-finger grasp;
+# 2. what changes for a real arm: 9-D joint-velocity actions, two cameras (dm_control's front view and its side view), a three-finger grasp;
 # 3. how a scripted expert solves them from privileged state (inverse kinematics, velocity tracking);
 # 4. how the policy trained on its demonstrations does, with intervals and episode returns;
 # 5. how to watch a rollout, as a video and in 3D.
@@ -69,12 +69,14 @@ TASKS = list_tasks("dmc")
 print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 
 # %% [markdown]
-# ## Step 1 · Three tasks, one camera, a real arm
+# ## Step 1 · Three tasks, two cameras, a real arm
 #
 # `dmc/reach_site`: bring the hand to a red target sphere. `dmc/lift_brick`: lift a Duplo brick. `dmc/place_brick`:
 # put the brick on the one standing on a pedestal. Each is dm_control's own `*_vision` task, built by its own
 # constructor: the arena, the arm, the props, the `front_close` camera and the reward are dm_control's, and the
-# reward is passed through unchanged. The course renders without the light's shadow, the floor's reflection and
+# reward is passed through unchanged. The course adds dm_control's own `left_close` camera: from the front alone,
+# reach's floating target looks the same nearer and higher as farther and lower; from the side, depth is the
+# image's horizontal axis. The course renders without the light's shadow, the floor's reflection and
 # multisampling, which is faster on a CPU and changes nothing the reward reads (it reads the state). It adds an
 # instruction per task, a `proprio` vector, and a success test (Step 2).
 #
@@ -82,23 +84,26 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 # `envs.interface(name)`, which collection, training and evaluation read instead of assuming the gantry's.
 
 # %%
-fig, axes = plt.subplots(1, 3, figsize=(10, 3.6))
-for ax, name in zip(axes, TASKS):
+fig, axes = plt.subplots(2, 3, figsize=(10, 6.6))
+for column, name in enumerate(TASKS):
     env = make(name, seed=1, image_size=80)
-    ax.imshow(env.reset().observation["front"])
-    ax.set_title(f"{name}\n\"{env.task.instruction}\"", fontsize=8)
-    ax.set_axis_off()
+    first = env.reset().observation
+    for row, view in enumerate(interface(name).cameras):
+        axes[row, column].imshow(first[view])
+        axes[row, column].set_title(f"{name}, {view}" + (f"\n\"{env.task.instruction}\"" if row == 0 else ""),
+                                    fontsize=8)
+        axes[row, column].set_axis_off()
 plt.show()
 spec = env.action_spec()
 for label, suite in [("LIBERO-mini", LIBERO_MINI), ("dmc", interface(TASKS[0]))]:
     print(f"{label:>12}: cameras {suite.cameras}, {suite.action_dim}-D actions, {suite.image_size} px by default")
 print("dmc action bounds:", spec.minimum.round(2).tolist(), "to", spec.maximum.round(2).tolist())
-assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front",)
+assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front", "left")
 
 # %% [markdown]
 # The action is dm_control's: six arm joint velocities (rad/s, at most 0.63 or 0.84) and three finger
 # velocities (closing at +5), every 0.04 s, for 10 s (250 steps). There is no end-effector command: to move the
-# hand 1 cm to the left, every joint of the arm moves. The policy uses dm_control's camera at 80 x 80, rendered,
+# hand 1 cm to the left, every joint of the arm moves. The policy uses both cameras at 80 x 80, rendered,
 # not resized: the lite VLM's encoder needs a side that is a multiple of 16 (three stride-2 convolutions, then a
 # 2 x 2 grid of cells), and 84 is not.
 #
@@ -201,10 +206,10 @@ print("largest round-trip error per arm joint (rad/s):", error[:6].round(4), "\n
 assert actions.shape[1] == 9 and (error <= bound + 1e-6).all()
 
 # %% [markdown]
-# ## Step 5 · Training, on two CPU cores
+# ## Step 5 · Training, on a CPU
 #
 # The recipe is `configs/dmc_policy.json`: the LIBERO-mini recipe's model and loss (2D masks, $\lambda = 0.5$,
-# layer-aligned Bridge Attention), with the suite's camera, proprioception and actions. Its header records how it
+# layer-aligned Bridge Attention), with the suite's two cameras, proprioception and actions. Its header records how it
 # was trained.
 
 # %%
@@ -218,30 +223,36 @@ fig, ax = plt.subplots(figsize=(6, 2.8))
 ax.plot([r["step"] for r in log if "mask_loss" in r], [r["mask_loss"] for r in log if "mask_loss" in r], color=CYCLE[0])
 ax.set_xlabel("step"); ax.set_ylabel("masked-token loss")
 plt.show()
-assert policy.cameras == ("front",) and policy.normalizer.dim == 9
+assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 
 # %% [markdown]
 # ## Step 6 · Success, with intervals and returns
 #
 # `python -m tsmask_lite.evaluate --checkpoint data/checkpoints/dmc/policy.safetensors` evaluates on held-out
-# layouts, 50 per task; its table is read here (the command is in RESULTS.md).
+# layouts, 50 per task; its table is read here beside the regression head's, trained on the same 400
+# demonstrations per task and evaluated on the same layouts (the commands are in RESULTS.md).
 #
-# **What it shows.** The policy does not solve these tasks: it is far below an expert on all three (its
-# demonstrations came from an earlier version of Step 3's expert, which lifted on 92% of layouts and placed on
-# 62%). The pipeline carried over; the recipe did not. A reach demonstration is only about 26 steps long, so
-# 100 of them are few frames, and the policy often nears the target and drifts away; on lift it raises the brick
-# in 1 of 50 episodes. More demonstrations, a longer run and decoding chosen on validation layouts are what
-# the recipe lacks. Say so when a method does not transfer: that is a result too.
+# **What it shows.** Neither policy solves these tasks; both are far below the expert. TS-Mask lifts the brick
+# more often than regression; on reach and place the two are level. On reach, a policy's first actions point where
+# the expert's would, and the agreement falls as the hand nears the target: it reaches states no demonstration
+# shows and does not recover. A method that does not transfer is a result too.
 
 # %%
-table = json.loads((RESULTS / "dmc_table.json").read_text())
-print("command:", table["command"])
-print(f"{'task':>16} {'success':>8} {'95% interval':>15} {'mean return':>12}")
-for name in TASKS:
-    lo, hi = table["intervals"][name]
-    print(f"{name:>16} {100 * table['tasks'][name]:7.1f}% {100 * lo:7.1f}-{100 * hi:5.1f}% {table['mean_return'][name]:12.1f}")
-print(f"{'average':>16} {100 * table['average_success']:7.1f}% over {table['episodes']} episodes")
-assert table["episodes_per_task"] >= 50 and set(table["tasks"]) == set(TASKS)
+tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
+          "regression": json.loads((RESULTS / "dmc_regression_table.json").read_text())}
+for head, table in tables.items():
+    print(f"{head}: {table['command']}")
+print(f"{'task':>16} " + "".join(f"{head + ' success':>20} {'95% interval':>13} {'return':>7}" for head in tables))
+for name in [*TASKS, "average"]:
+    row = f"{name:>16} "
+    for table in tables.values():
+        rate = table["average_success"] if name == "average" else table["tasks"][name]
+        lo, hi = table["intervals"][name]
+        ret = "" if name == "average" else f"{table['mean_return'][name]:7.1f}"
+        row += f"{100 * rate:19.1f}% {100 * lo:5.1f}-{100 * hi:5.1f}% {ret:>7}"
+    print(row)
+assert all(t["episodes_per_task"] >= 50 and set(t["tasks"]) == set(TASKS) for t in tables.values())
+assert tables["TS-Mask"]["seed"] == tables["regression"]["seed"]            # the same held-out layouts
 
 # %% [markdown]
 # A few episodes here, on layouts of seed 123; one is kept for the next step.
@@ -258,7 +269,7 @@ assert all(0 < r["steps"] <= 250 for r in here)
 # %% [markdown]
 # ## Step 7 · A rollout, as a video and in 3D
 #
-# The recorded front camera, then the same episode replayed in 3D from its stored physics states (nothing is
+# The two recorded cameras side by side, then the same episode replayed in 3D from its stored physics states (nothing is
 # re-simulated; the target's position comes from the layout seed), with the first chunk's predicted path of the
 # pinch site: the joint velocities integrated for $T$ steps, then forward kinematics. The live viewer draws
 # such a path at every step, as in notebook 07:
@@ -271,8 +282,8 @@ assert all(0 < r["steps"] <= 250 for r in here)
 # ```
 
 # %%
-frames = here[0]["front"]
-fig, ax = plt.subplots(figsize=(3, 3))
+frames = np.concatenate([here[0][view] for view in policy.cameras], axis=2)     # front | left, per step
+fig, ax = plt.subplots(figsize=(6, 3))
 image = ax.imshow(frames[0])
 ax.set_axis_off()
 movie = animation.FuncAnimation(fig, lambda i: image.set_data(frames[i]) or [image], frames=range(len(frames)),
@@ -311,7 +322,8 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
 #   return is reported beside it.
 # - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; its
-#   demonstrations train the policy, which at this data and budget solves few episodes (Step 6).
+#   demonstrations train the policy, which at this data and budget solves few episodes, as does the regression
+#   baseline on the same data (Step 6).
 #
 # **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
 # decisions.

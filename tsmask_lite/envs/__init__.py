@@ -35,7 +35,7 @@ class SuiteInterface:
 
 LIBERO_MINI = SuiteInterface(cameras=("front", "wrist"), action_dim=ACTION_DIM, image_size=64,
                              control_timestep=CONTROL_TIMESTEP)
-DMC = SuiteInterface(cameras=("front",), action_dim=DmcEnvironment.ACTION_DIM, image_size=84,
+DMC = SuiteInterface(cameras=("front", "left"), action_dim=DmcEnvironment.ACTION_DIM, image_size=84,
                      control_timestep=DMC_CONTROL_TIMESTEP)
 
 

@@ -2,14 +2,17 @@
 
 ``dmc/reach_site``, ``dmc/lift_brick`` and ``dmc/place_brick`` are dm_control's ``*_vision`` tasks,
 built by dm_control's own constructors: its arena, arm, props, ``front_close`` camera and reward,
-which is passed through unchanged. What the course adds: an ``instruction`` per task, a
+which is passed through unchanged, plus dm_control's own ``left_close`` camera (``shared/cameras.py``)
+as a second view. What the course adds: an ``instruction`` per task, a
 ``proprio`` observation, and a success test made from the reward, since dm_control defines none:
 **the reward at least 0.9 for 10 consecutive control steps** (``SUCCESS_REWARD``,
 ``SUCCESS_STEPS``); ``DmcEnvironment`` ends the episode there, as LIBERO-mini's end on success, and
 sums the episode's return beside it, as dm_control users report. The action is dm_control's: 6 arm joint velocities (rad/s) and 3 finger
 velocities, 9-D, every 0.04 s; an episode lasts 10 s (250 steps).
 
-Observations: ``front`` is dm_control's ``front_close`` camera (84 x 84 by default); ``proprio``
+Observations: ``front`` is dm_control's ``front_close`` camera and ``left`` its ``left_close`` (84 x 84
+by default). The side view is there for depth: from the front alone, a target floating anywhere in
+``reach_site``'s 40 cm deep box, with no shadow under it, looks the same near and far. ``proprio``
 (24-D) holds the arm joints' sine and cosine (12), their velocities (6), the finger positions (3)
 and the pinch site's position (3). The arena's light casts no shadow, the floor reflects nothing
 and images are not multisampled: frames render faster on a CPU (``envs.bench``), and nothing the
@@ -30,7 +33,7 @@ import numpy as np
 from dm_control import composer
 from dm_control import manipulation as _manipulation  # noqa: F401  (fills dm_control's task registry)
 from dm_control.composer.observation import observable
-from dm_control.manipulation.shared import registry, workspaces
+from dm_control.manipulation.shared import cameras, registry, workspaces
 from dm_control.utils import inverse_kinematics, transformations
 
 SUCCESS_REWARD = 0.9
@@ -122,7 +125,7 @@ def _proprio(task) -> observable.Generic:
 
 def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True) -> DmcEnvironment:
     """The dm_control environment of ``dmc/...`` task ``name``: dm_control's task and reward,
-    observations ``front`` and ``proprio`` (``render=False``: ``proprio`` only, for expert checks);
+    observations ``front``, ``left`` and ``proprio`` (``render=False``: ``proprio`` only, for expert checks);
     ``env.task.instruction`` is its instruction."""
     spec = DMC_TASKS[name]
     task = registry.get_constructor(spec.registry_name)()
@@ -137,8 +140,11 @@ def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: b
         obs.enabled = False
     camera = task.task_observables.pop("front_close")
     camera.configure(height=int(image_size), width=int(image_size), enabled=render)
+    side = observable.MJCFCamera(task.root_entity.mjcf_model.worldbody.add("camera", **cameras.LEFT_CLOSE._asdict()))
+    side.configure(height=int(image_size), width=int(image_size), enabled=render)
     if render:
         task.task_observables["front"] = camera
+        task.task_observables["left"] = side
     proprio = _proprio(task)
     proprio.enabled = True
     task.task_observables["proprio"] = proprio
