@@ -150,13 +150,17 @@ def test_dmc_tasks_keep_dm_controls_task_reward_and_add_instruction_and_proprio(
     from dm_control.manipulation.shared import cameras
     for spec in (cameras.FRONT_CLOSE, cameras.LEFT_CLOSE):     # dm_control's own cameras, where it puts them
         np.testing.assert_allclose(env.physics.model.camera(spec.name).pos, spec.pos)
-    assert ts.observation["proprio"].shape == (24,) and env.action_spec().shape == (9,)
+    assert ts.observation["proprio"].shape == (18,) and env.action_spec().shape == (9,)
     assert env.task.instruction == "move the hand to the red target"
     np.testing.assert_array_equal(env.physics.data.qpos, reference.physics.data.qpos)   # the same layout
     action = np.linspace(-0.5, 0.5, 9)
     for _ in range(5):
         ts, ts_ref = env.step(action), reference.step(action)
         assert ts.reward == ts_ref.reward                      # dm_control's reward, unchanged
+    angles = env.physics.bind(env.task.arm.joints).qpos          # proprio: angles, fingers, pinch site; no velocities
+    np.testing.assert_allclose(ts.observation["proprio"][:12], np.r_[np.sin(angles), np.cos(angles)], atol=1e-6)
+    np.testing.assert_allclose(ts.observation["proprio"][-3:], env.physics.bind(env.task.hand.tool_center_point).xpos,
+                               atol=1e-6)
     assert make("dmc/lift_brick", seed=0, image_size=32).reset().observation["front"].shape == (32, 32, 3)
 
 
@@ -236,7 +240,7 @@ def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
         evaluate(checkpoint, ["object/red_cube_in_bin"], 1, progress=False)
     loaded, _ = TSMaskPolicy.load(checkpoint)
     with pytest.raises(ValueError, match="reads camera 'front'"):
-        loaded.observation_batch([{"proprio": np.zeros(24)}], ["lift the brick"])
+        loaded.observation_batch([{"proprio": np.zeros(18)}], ["lift the brick"])
 
     # the viewer's replay puts dm_control's randomised target where the recorded episode had it
     episode = np.load(tmp_path / "d" / "episodes" / "dmc__reach_site__0001.npz")

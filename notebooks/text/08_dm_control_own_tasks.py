@@ -232,10 +232,11 @@ assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 # layouts, 50 per task; its table is read here beside the regression head's, trained on the same 400
 # demonstrations per task and evaluated on the same layouts (the commands are in RESULTS.md).
 #
-# **What it shows.** Neither policy solves these tasks; both are far below the expert. TS-Mask lifts the brick
-# more often than regression; on reach and place the two are level. On reach, a policy's first actions point where
-# the expert's would, and the agreement falls as the hand nears the target: it reaches states no demonstration
-# shows and does not recover. A method that does not transfer is a result too.
+# **What it shows.** Neither policy reaches the expert: reach is half solved or more, lift and place rarely.
+# Regression is ahead on reach, level on lift and place. One input mattered most: with the arm's joint
+# velocities in `proprio`, both policies learned to repeat their last command (a velocity is nearly the previous
+# action), kept going past the target, and solved far less (RESULTS.md). Not transferring is a
+# result too.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
@@ -322,8 +323,8 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
 #   return is reported beside it.
 # - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; its
-#   demonstrations train the policy, which at this data and budget solves few episodes, as does the regression
-#   baseline on the same data (Step 6).
+#   demonstrations train the policy, which at this data and budget stays far below its expert, as does the
+#   regression baseline on the same data (Step 6).
 #
 # **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
 # decisions.

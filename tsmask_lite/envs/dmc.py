@@ -13,8 +13,10 @@ velocities, 9-D, every 0.04 s; an episode lasts 10 s (250 steps).
 Observations: ``front`` is dm_control's ``front_close`` camera and ``left`` its ``left_close`` (84 x 84
 by default). The side view is there for depth: from the front alone, a target floating anywhere in
 ``reach_site``'s 40 cm deep box, with no shadow under it, looks the same near and far. ``proprio``
-(24-D) holds the arm joints' sine and cosine (12), their velocities (6), the finger positions (3)
-and the pinch site's position (3). The arena's light casts no shadow, the floor reflects nothing
+(18-D) holds the arm joints' sine and cosine (12), the finger positions (3) and the pinch site's position (3). No
+velocities: the joint velocities nearly equal the previous command, so a policy given them learns to
+repeat its last action (the "copycat" shortcut of behaviour cloning, Wen et al., 2020) instead of
+reading the scene. The arena's light casts no shadow, the floor reflects nothing
 and images are not multisampled: frames render faster on a CPU (``envs.bench``), and nothing the
 reward reads changes.
 
@@ -117,8 +119,7 @@ def _proprio(task) -> observable.Generic:
 
     def read(physics) -> np.ndarray:
         angles = physics.bind(arm.joints).qpos
-        return np.concatenate([np.sin(angles), np.cos(angles), physics.bind(arm.joints).qvel,
-                               physics.bind(hand.joints).qpos,
+        return np.concatenate([np.sin(angles), np.cos(angles), physics.bind(hand.joints).qpos,
                                physics.bind(hand.tool_center_point).xpos]).astype(np.float32)
     return observable.Generic(read)
 
