@@ -76,7 +76,7 @@ def test_a_rerun_with_other_settings_is_refused_and_other_tasks_stay_listed(tmp_
     settings = json.loads((fresh / "collect_settings.json").read_text())
     (fresh / "collect_settings.json").write_text(json.dumps({k: settings[k] for k in settings
                                                              if k not in ("cameras", "action_dim")}))
-    with pytest.raises(ValueError, match=r"cameras \['front', 'wrist'\] \(this run: \['front'\]\)"):
+    with pytest.raises(ValueError, match=r"cameras \['front', 'wrist'\] \(this run: \['front', 'left'\]\)"):
         collect(fresh, ["dmc/reach_site"], episodes=1, seed=0, noise=0.3, image_size=64)
 
 
