@@ -183,6 +183,28 @@ def test_dmc_experts_solve_their_tasks(name, seeds):
         assert ok and steps < 250 and total > 9, (name, seed, steps, total)
 
 
+@pytest.mark.parametrize("name", ["dmc/lift_brick", "dmc/place_brick"])
+def test_dmc_expert_turns_the_hand_the_nearer_way_to_the_brick(name):
+    """The brick looks the same turned by 180 degrees, so of the two turns that grasp it the expert takes
+    the one nearer the hand's orientation (a choice the policy can see); place takes the farther one only
+    when the nearer one brings the hand within MIN_CLEARANCE of the pedestal."""
+    from tsmask_lite.envs.dmc import DmcExpert, make_dmc
+
+    env = make_dmc(name, seed=0, render=False)
+    nearer = 0
+    for seed in range(8):
+        env.random_state.seed(seed)
+        env.reset()
+        expert = DmcExpert(env)
+        expert._aim(env.physics)
+        taken, other = expert._turn_error(env.physics), expert._turn_error(env.physics, expert.other_turn)
+        assert abs(taken + other - np.pi) < 1e-6, (seed, taken, other)      # the two turns are 180 degrees apart
+        if taken > other:                                                    # only place, only near the pedestal
+            assert name == "dmc/place_brick" and expert._clearance(env.physics, expert.other_turn) < DmcExpert.MIN_CLEARANCE
+        nearer += taken <= other
+    assert nearer >= 6, nearer
+
+
 @pytest.mark.parametrize("seed", [12, 61])
 def test_dmc_place_expert_goes_down_half_closed_and_misses_the_pedestal(seed):
     """Layout 12: the open hand's fingertip landed on the pedestal beside the brick and the grasp failed;

@@ -176,6 +176,7 @@ class DmcExpert:
     AIM_TOLERANCE = 0.1      # rad: the hand turned to the brick before it goes down
     STUCK_STEPS, STUCK_M = 15, 0.002   # the pinch site moved less than this over that many steps: stuck
     PRESHAPE = 0.8           # finger joint position (rad) before the grasp: 0.16 is open, about 1.2 holds a brick
+    MIN_CLEARANCE = 0.09     # place: the grasp pose's hand at least this far (m) from the pedestal's axis
     TRAVEL_CLEARANCE = 0.08  # place: the hand travels to the brick at least this high above the pedestal's target
     FINGER_GAIN = 20.0       # finger velocity per radian from PRESHAPE
 
@@ -207,14 +208,20 @@ class DmcExpert:
         return physics.bind(self.task._pedestal.target_site).xpos.copy()
 
     def _aim(self, physics) -> None:
-        """Turn the hand to the brick's yaw, pointing down; of the two turns that grasp the brick
-        (yaw and yaw + 180 degrees: the fingers swap sides) the place plan takes the one that keeps
-        the hand farther from the pedestal (the fingers otherwise land on it beside the brick)."""
+        """Turn the hand to the brick's yaw, pointing down. Of the two turns that grasp the brick
+        (yaw and yaw + 180 degrees: the fingers swap sides) take the one nearer the hand's own
+        orientation: the brick looks the same both ways, so a policy can only learn a choice it
+        can see. The place plan takes the other when the nearer one brings the hand within
+        ``MIN_CLEARANCE`` of the pedestal and the other keeps it farther (the fingers otherwise land
+        on the pedestal beside the brick)."""
         yaw = transformations.quat_to_euler(self._prop(physics)[1])[2]
-        turns = [transformations.quat_mul(transformations.euler_to_quat([0, 0, yaw + turn]),
-                                          np.array(workspaces.DOWN_QUATERNION)) for turn in (0.0, np.pi)]
-        if self.plan == "place" and self._clearance(physics, turns[1]) > self._clearance(physics, turns[0]):
-            turns.reverse()
+        turns = sorted((transformations.quat_mul(transformations.euler_to_quat([0, 0, yaw + turn]),
+                                                 np.array(workspaces.DOWN_QUATERNION)) for turn in (0.0, np.pi)),
+                       key=lambda quat: self._turn_error(physics, quat))
+        if self.plan == "place":
+            near, far = (self._clearance(physics, quat) for quat in turns)
+            if near < self.MIN_CLEARANCE and far > near:
+                turns.reverse()
         self.quat, self.other_turn = turns
 
     def _clearance(self, physics, quat: np.ndarray) -> float:
@@ -230,11 +237,11 @@ class DmcExpert:
         axis = physics.bind(self.task._pedestal.target_site).xpos
         return float(np.min(np.linalg.norm(hand[:, :2] - axis[:2], axis=1)))
 
-    def _turn_error(self, physics) -> float:
-        """Angle (rad) between the hand's orientation and the commanded one."""
+    def _turn_error(self, physics, goal: np.ndarray | None = None) -> float:
+        """Angle (rad) between the hand's orientation and ``goal`` (by default the commanded one)."""
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, physics.bind(self.task.hand.tool_center_point).xmat)
-        return 2 * float(np.arccos(min(1.0, abs(np.dot(quat, self.quat)))))
+        return 2 * float(np.arccos(min(1.0, abs(np.dot(quat, self.quat if goal is None else goal)))))
 
     def _arm(self, physics, goal: np.ndarray, quat: np.ndarray | None, max_step: float | None = None) -> np.ndarray:
         tcp = physics.bind(self.task.hand.tool_center_point).xpos
