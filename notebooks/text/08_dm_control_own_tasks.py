@@ -76,12 +76,12 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 # constructor: the arena, the arm, the props, the `front_close` camera and the reward are dm_control's, and the
 # reward is passed through unchanged. The course adds dm_control's own `left_close` camera: from the front alone,
 # reach's floating target looks the same nearer and higher as farther and lower; from the side, depth is the
-# image's horizontal axis. The course renders without the light's shadow, the floor's reflection and
-# multisampling, which is faster on a CPU and changes nothing the reward reads (it reads the state). It adds an
+# image's horizontal axis. Rendering skips shadows, reflections and multisampling: faster on a CPU, and the
+# reward reads the state, not the image. The course adds an
 # instruction per task, a `proprio` vector, and a success test (Step 2).
 #
-# What a policy sees and does differs from LIBERO-mini. That difference is a property of the suite,
-# `envs.interface(name)`, which collection, training and evaluation read instead of assuming the gantry's.
+# What a policy sees and does differs from LIBERO-mini: a property of the suite, `envs.interface(name)`,
+# which collection, training and evaluation read.
 
 # %%
 fig, axes = plt.subplots(2, 3, figsize=(10, 6.6))
@@ -113,11 +113,10 @@ assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front", "left")
 # **the reward at least 0.9 for 10 consecutive steps**, at which the episode ends (as LIBERO-mini's end on
 # success). For `place_brick` that means the brick held within 5 cm of its target on the pedestal. Beside the
 # success rate the course reports the *episode return*, the sum of the rewards, as dm_control users report one.
-# It is not dm_control's 250-step return: an episode that succeeds ends early, and a failed one can still collect
-# reward (place's reward pays partly for a brick that is close but not in place).
+# It is not dm_control's 250-step return: a successful episode ends early.
 #
-# Below, one demonstration each of reach and lift, recorded by the expert of Step 3 (with the demonstrations'
-# small DART noise, `noise=0.1`, also Step 3), and the reward at every step. The reward reads the state, so the
+# Below, one demonstration each of reach and lift (the expert of Step 3, with DART noise `noise=0.1`) and the
+# reward at every step. The reward reads the state, so the
 # recorded states are replayed in a fresh environment of the same layout (reseeded: the target's position
 # comes from the layout). Each curve ends where success is declared: the tenth step in a row at 0.9 or more.
 
@@ -162,6 +161,8 @@ assert all(bool(e["success"]) for e in recorded.values())
 #
 # The phases: above the brick, down, close the fingers, then lift, or carry and lower onto the pedestal, open.
 # Until the grasp the fingers are held half closed: an open Jaco hand's fingertips reach about 9 cm from the pinch site.
+# A brick looks the same turned half a turn, so of the two wrist turns that grasp it the expert takes the nearer
+# one: an expert's choice that no image shows would be a coin flip in its demonstrations.
 # Demonstrations add DART noise to the six arm joint velocities (never to the fingers) and record the clean
 # command, so the data show recoveries.
 
@@ -232,11 +233,11 @@ assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 # layouts, 50 per task; its table is read here beside the regression head's, trained on the same 400
 # demonstrations per task and evaluated on the same layouts (the commands are in RESULTS.md).
 #
-# **What it shows.** Neither policy reaches the expert: reach is half solved or more, lift and place rarely.
-# Regression is ahead on reach, level on lift and place. One input mattered most: with the arm's joint
-# velocities in `proprio`, both policies learned to repeat their last command (a velocity is nearly the previous
-# action), kept going past the target, and solved far less (RESULTS.md). Not transferring is a
-# result too.
+# **What it shows.** Neither policy reaches the expert: reach is solved two times in three, lift and place
+# far less. Here regression is ahead on lift and level on the rest, the reverse of LIBERO-mini's order. Two
+# changes mattered most (RESULTS.md): with the arm's joint velocities in `proprio`, both policies learned to
+# repeat their last command (a velocity is nearly the previous action) and drove past the target; and the
+# expert's nearer wrist turn (Step 3) doubled regression's lift. Not transferring is a result too.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
@@ -271,7 +272,7 @@ assert all(0 < r["steps"] <= 250 for r in here)
 # ## Step 7 · A rollout, as a video and in 3D
 #
 # The two recorded cameras side by side, then the same episode replayed in 3D from its stored physics states (nothing is
-# re-simulated; the target's position comes from the layout seed), with the first chunk's predicted path of the
+# re-simulated), with the first chunk's predicted path of the
 # pinch site: the joint velocities integrated for $T$ steps, then forward kinematics. The live viewer draws
 # such a path at every step, as in notebook 07:
 #
