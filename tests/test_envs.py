@@ -164,6 +164,34 @@ def test_dmc_tasks_keep_dm_controls_task_reward_and_add_instruction_and_proprio(
     assert make("dmc/lift_brick", seed=0, image_size=32).reset().observation["front"].shape == (32, 32, 3)
 
 
+def test_dmc_wrist_view_shows_the_brick_between_the_fingers_and_changes_nothing_else():
+    from tsmask_lite.envs.dmc import DmcExpert
+
+    with pytest.raises(ValueError, match=r"distinct views of \('front', 'left', 'wrist'\), got \['top'\]"):
+        make("dmc/lift_brick", seed=0, cameras=["top"])
+    with pytest.raises(ValueError, match="distinct views"):
+        make("object/red_cube_in_bin", seed=0, cameras=["left"])
+    plain, wrist = make("dmc/lift_brick", seed=5), make("dmc/lift_brick", seed=5, image_size=32,
+                                                         cameras=["front", "wrist"])
+    ts_plain, ts = plain.reset(), wrist.reset()
+    assert set(ts_plain.observation) == {"front", "left", "proprio"}
+    assert set(ts.observation) == {"front", "wrist", "proprio"} and ts.observation["wrist"].shape == (32, 32, 3)
+    expert_plain, expert = DmcExpert(plain), DmcExpert(wrist)
+    while expert.phase != "close":
+        action = expert.act(wrist.physics)
+        np.testing.assert_array_equal(action, expert_plain.act(plain.physics))   # the camera moves nothing
+        ts = wrist.step(action)
+        plain.step(action)
+        assert not ts.last()
+    np.testing.assert_array_equal(wrist.physics.data.qpos, plain.physics.data.qpos)
+
+    def red(image: np.ndarray) -> float:                       # the brick is the scene's only red
+        r, g, b = (image[..., k].astype(int) for k in range(3))
+        return float(((r > 120) & (g < 80) & (b < 80)).mean())
+    assert red(ts.observation["wrist"]) > 0.02, "as the fingers close, the brick is in the wrist view"
+    assert red(ts.observation["wrist"]) > 10 * red(ts.observation["front"])   # 4 % against 0.1 % measured
+
+
 def test_dmc_success_is_ten_consecutive_steps_at_reward_0_9():
     from tsmask_lite.envs.dmc import SuccessTracker
 
@@ -277,6 +305,25 @@ def test_dmc_tasks_go_through_collect_train_evaluate_and_the_viewer(tmp_path):
         np.testing.assert_allclose(scene.data.site_xpos, env.physics.data.site_xpos, atol=1e-9)
     finally:
         server.stop()
+
+
+def test_dmc_cameras_are_a_choice_of_the_dataset_and_the_policy(tmp_path):
+    from tests.test_policy_and_train import tiny_config
+    from tsmask_lite.pipeline.collect import collect
+    from tsmask_lite.pipeline.evaluate import evaluate
+    from tsmask_lite.pipeline.train import train
+
+    with pytest.raises(ValueError, match=r"distinct views of \('front', 'left', 'wrist'\)"):
+        collect(tmp_path / "bad", ["dmc/reach_site"], episodes=1, seed=0, image_size=32, cameras=["front", "top"])
+    manifest = collect(tmp_path / "d", ["dmc/reach_site"], episodes=1, seed=0, image_size=32, cameras=["front", "wrist"])
+    assert manifest["cameras"] == ["front", "wrist"]
+    with pytest.raises(ValueError, match=r"cameras \['front', 'wrist'\] \(this run: \['front', 'left'\]\)"):
+        collect(tmp_path / "d", ["dmc/reach_site"], episodes=1, seed=0, image_size=32)     # resumed differently
+    policy = train(tiny_config(tmp_path / "run", data=str(tmp_path / "d"), steps=1, T=4), progress=False)
+    assert policy.cameras == ("front", "wrist")
+    evaluate(tmp_path / "run" / "policy.safetensors", ["dmc/reach_site"], 1, rollouts=tmp_path / "roll", progress=False)
+    rollout = np.load(next((tmp_path / "roll").glob("*.npz")))
+    assert {"front", "wrist"} <= set(rollout.files) and "left" not in rollout.files   # only the policy's views
 
 
 def test_pinch_path_follows_the_arm_when_it_moves_at_the_commanded_velocities():

@@ -83,9 +83,11 @@ def test_collect_reads_the_recipe_collect_section(monkeypatch):
 
     seen = {}
 
-    def fake_collect(out, tasks, episodes, seed, noise, image_size, workers, post_success_steps):
+    def fake_collect(out, tasks, episodes, seed, noise, image_size, workers, post_success_steps, cameras):
+        seen.clear()
         seen.update(out=str(out), episodes_per_task=episodes, seed=seed, noise=noise, image_size=image_size,
-                    workers=workers, post_success_steps=post_success_steps)
+                    workers=workers, post_success_steps=post_success_steps,
+                    **({} if cameras is None else {"cameras": cameras}))
         return {"episodes": []}
 
     monkeypatch.setattr(collect, "collect", fake_collect)
@@ -94,6 +96,10 @@ def test_collect_reads_the_recipe_collect_section(monkeypatch):
     assert seen == load_recipe(POLICY_RECIPE)["collect"]
     collect.main(["--config", str(POLICY_RECIPE), "--episodes-per-task", "3"])      # a flag still wins
     assert seen["episodes_per_task"] == 3
+    wrist = CONFIGS / "dmc_wrist.json"
+    collect.main(["--config", str(wrist)])
+    assert seen == {k: v for k, v in load_recipe(wrist)["collect"].items() if k != "tasks"}
+    assert seen["cameras"] == ["front", "left", "wrist"]
 
 
 @pytest.mark.parametrize("variant", TOY_VARIANTS)

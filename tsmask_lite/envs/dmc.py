@@ -12,7 +12,11 @@ velocities, 9-D, every 0.04 s; an episode lasts 10 s (250 steps).
 
 Observations: ``front`` is dm_control's ``front_close`` camera and ``left`` its ``left_close`` (84 x 84
 by default). The side view is there for depth: from the front alone, a target floating anywhere in
-``reach_site``'s 40 cm deep box, with no shadow under it, looks the same near and far. ``proprio``
+``reach_site``'s 40 cm deep box, with no shadow under it, looks the same near and far. A third view,
+``wrist`` (``WRIST_CAMERA``), is the course's: a camera fixed to the hand beside its fingers, looking
+past them at the pinch point, so that it turns with the hand and shows the brick's position and turn
+relative to the fingers, which a grasp needs and the fixed views show a few pixels of. Which views are
+rendered is the caller's choice (``cameras``); by default ``front`` and ``left``. ``proprio``
 (18-D) holds the arm joints' sine and cosine (12), the finger positions (3) and the pinch site's position (3). No
 velocities: the joint velocities nearly equal the previous command, so a policy given them learns to
 repeat its last action (the "copycat" shortcut of behaviour cloning, Wen et al., 2020) instead of
@@ -35,7 +39,8 @@ import numpy as np
 from dm_control import composer
 from dm_control import manipulation as _manipulation  # noqa: F401  (fills dm_control's task registry)
 from dm_control.composer.observation import observable
-from dm_control.manipulation.shared import cameras, registry, workspaces
+from dm_control.manipulation.shared import registry, workspaces
+from dm_control.manipulation.shared.cameras import LEFT_CLOSE
 from dm_control.utils import inverse_kinematics, transformations
 
 SUCCESS_REWARD = 0.9
@@ -124,10 +129,21 @@ def _proprio(task) -> observable.Generic:
     return observable.Generic(read)
 
 
-def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True) -> DmcEnvironment:
+DMC_CAMERAS = ("front", "left", "wrist")
+DEFAULT_CAMERAS = ("front", "left")
+# In the hand's frame, whose -z axis points from the palm to the pinch site (at z = -0.193 m): 7 cm to
+# the side of the palm, looking down -z tilted 18 degrees toward the fingers (a camera looks along its -z).
+WRIST_CAMERA = {"pos": (0.07, 0.0, -0.05), "xyaxes": (0.95, 0.0, -0.31, 0.0, 1.0, 0.0), "fovy": 75.0}
+
+
+def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True,
+             cameras: tuple[str, ...] = DEFAULT_CAMERAS) -> DmcEnvironment:
     """The dm_control environment of ``dmc/...`` task ``name``: dm_control's task and reward,
-    observations ``front``, ``left`` and ``proprio`` (``render=False``: ``proprio`` only, for expert checks);
-    ``env.task.instruction`` is its instruction."""
+    observations ``proprio`` and each view in ``cameras`` (of ``DMC_CAMERAS``; ``render=False``:
+    ``proprio`` only, for expert checks); ``env.task.instruction`` is its instruction."""
+    unknown = [c for c in cameras if c not in DMC_CAMERAS]
+    if unknown or not cameras or len(set(cameras)) != len(cameras):
+        raise ValueError(f"cameras must be distinct names from {DMC_CAMERAS}, got {tuple(cameras)}")
     spec = DMC_TASKS[name]
     task = registry.get_constructor(spec.registry_name)()
     scene = task.root_entity.mjcf_model
@@ -139,13 +155,13 @@ def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: b
     observables = task.observables
     for obs in observables.values():
         obs.enabled = False
-    camera = task.task_observables.pop("front_close")
-    camera.configure(height=int(image_size), width=int(image_size), enabled=render)
-    side = observable.MJCFCamera(task.root_entity.mjcf_model.worldbody.add("camera", **cameras.LEFT_CLOSE._asdict()))
-    side.configure(height=int(image_size), width=int(image_size), enabled=render)
-    if render:
-        task.task_observables["front"] = camera
-        task.task_observables["left"] = side
+    views = {"front": task.task_observables.pop("front_close"),
+             "left": observable.MJCFCamera(scene.worldbody.add("camera", **LEFT_CLOSE._asdict())),
+             "wrist": observable.MJCFCamera(task.hand.mjcf_model.find("body", "hand").add(
+                 "camera", name="wrist", **WRIST_CAMERA))}
+    for view in cameras if render else ():
+        views[view].configure(height=int(image_size), width=int(image_size), enabled=True)
+        task.task_observables[view] = views[view]
     proprio = _proprio(task)
     proprio.enabled = True
     task.task_observables["proprio"] = proprio

@@ -67,12 +67,13 @@ def episode_path(out: Path, task: str, episode: int) -> Path:
 POST_SUCCESS_STEPS = 6
 
 
-def record_episode(env, task: str, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
+def record_episode(env, task: str, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS,
+                   cameras: tuple[str, ...] | None = None) -> dict:
     """One DART-style expert episode of ``task``: execute expert action + noise, record the clean
     action; keep recording ``post_success_steps`` steps after the task first succeeds (or until the
     time limit). The noise goes on the motion dimensions only, never on the grasp: LIBERO-mini's
     end-effector deltas (std ``noise``, actions in [-1, 1]), the ``dmc`` arm's six joint velocities
-    (std ``noise`` times each joint's velocity limit)."""
+    (std ``noise`` times each joint's velocity limit). ``cameras``: the views recorded (default: the suite's)."""
     import numpy as np
 
     from tsmask_lite.envs import interface, succeeded
@@ -83,7 +84,7 @@ def record_episode(env, task: str, seed: int, noise: float, post_success_steps: 
         raise ValueError(f"post_success_steps must be >= 0, got {post_success_steps}")
     dmc = isinstance(env, DmcEnvironment)
     stopper = env if dmc else env.task                  # who ends an episode on success
-    cameras = interface(task).cameras
+    cameras = interface(task).cameras if cameras is None else cameras
     spec = env.action_spec()
     moving = slice(0, 6) if dmc else slice(0, 3)
     scale = noise * (spec.maximum[moving] if dmc else 1.0)
@@ -117,13 +118,13 @@ def record_episode(env, task: str, seed: int, noise: float, post_success_steps: 
 
 
 def _collect_job(job: tuple) -> str:
-    task, episode, seed, noise, image_size, out, post_success_steps = job
+    task, episode, seed, noise, image_size, out, post_success_steps, cameras = job
     from tsmask_lite.envs import make
 
     path = episode_path(Path(out), task, episode)
     if not path.exists():
-        env = make(task, seed=seed, image_size=image_size)
-        save_npz_atomic(path, record_episode(env, task, seed, noise, post_success_steps))
+        env = make(task, seed=seed, image_size=image_size, cameras=cameras)
+        save_npz_atomic(path, record_episode(env, task, seed, noise, post_success_steps, cameras))
     return str(path)
 
 
@@ -165,10 +166,11 @@ def suite_interface(tasks: list[str]) -> SuiteInterface:
 
 
 def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int | None = None,
-            workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS) -> dict:
+            workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS,
+            cameras: list[str] | None = None) -> dict:
     """Record ``episodes`` demonstrations per task into ``out`` (resuming; the ``*.tmp.npz`` files a
     killed run left are removed first), then write the manifest. ``image_size`` defaults to the
-    suite's. A rerun must use the folder's settings (seed, noise, image size, post-success steps,
+    suite's, ``cameras`` (the views recorded) to the suite's default ones. A rerun must use the folder's settings (seed, noise, image size, post-success steps,
     cameras); the tasks and episodes an earlier run listed stay in the manifest beside this run's."""
     import numpy as np
 
@@ -177,14 +179,15 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
 
     suite = suite_interface(tasks)
     image_size = suite.image_size if image_size is None else image_size
+    cameras = suite.cameras if cameras is None else suite.check_cameras(cameras)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     previous = _refuse_other_settings(out, {"seed": seed, "noise": noise, "image_size": image_size,
                                             "post_success_steps": post_success_steps,
-                                            "cameras": list(suite.cameras), "action_dim": suite.action_dim})
+                                            "cameras": list(cameras), "action_dim": suite.action_dim})
     for leftover in out.rglob("*.tmp.npz"):      # half-written episodes of a killed run: never loaded
         leftover.unlink()
-    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps)
+    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps, cameras)
             for i, t in enumerate(tasks) for k in range(episodes)]
     todo = [j for j in jobs if not episode_path(out, j[0], j[1]).exists()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes")
@@ -212,7 +215,7 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
         episodes_meta.append({"file": str(path.relative_to(out)), "task": str(ep["task"]), "steps": len(ep["actions"]),
                               "success": bool(ep["success"]), "seed": int(ep["seed"])})
     manifest = {"schema_version": SCHEMA_VERSION, "image_size": image_size, "noise": noise, "seed": seed,
-                "cameras": list(suite.cameras), "action_dim": suite.action_dim,
+                "cameras": list(cameras), "action_dim": suite.action_dim,
                 "post_success_steps": post_success_steps,
                 "episodes_per_task": episodes, "tasks": tasks,
                 "normalizer": ActionNormalizer.fit(np.concatenate(actions), method="quantile").to_dict(),
@@ -236,6 +239,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="steps recorded after the task first succeeds (the release and rise)")
     parser.add_argument("--image-size", type=int, default=None,
                         help="camera image side in pixels (default: the suite's, 64 for LIBERO-mini, 84 for dmc)")
+    parser.add_argument("--cameras", nargs="+", default=None,
+                        help="the views recorded (default: the suite's; dmc also has 'wrist', on the hand)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
     parser.add_argument("--config", type=Path, default=None,
@@ -263,7 +268,7 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     try:
         manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size,
-                           args.workers, args.post_success_steps)
+                           args.workers, args.post_success_steps, args.cameras)
     except ValueError as exc:
         parser.error(str(exc))
     ok = sum(e["success"] for e in manifest["episodes"])

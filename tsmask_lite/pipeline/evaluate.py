@@ -66,12 +66,14 @@ def run_episodes(policy: TSMaskPolicy, task: str, seeds: Sequence[int], parallel
     proprio, actions, qpos, ...) plus ``predicted_path`` (n, T + 1, 3), the end-effector path of the
     chunk in force at each step (``chunk_path``; on a ``dmc`` task ``envs.dmc.pinch_path``).
     """
-    cameras = interface(task).cameras
-    if set(cameras) != set(policy.cameras):
-        raise ValueError(f"the policy reads cameras {policy.cameras}, task {task} gives {cameras}: "
+    available = interface(task).available_cameras
+    if not set(policy.cameras) <= set(available):
+        raise ValueError(f"the policy reads cameras {policy.cameras}, task {task} gives {available}: "
                          "it was trained on another suite")
+    cameras = policy.cameras
     cartesian = task not in list_tasks(DMC_SUITE)      # end-effector deltas; the dmc tasks' are joint velocities
-    envs = [make(task, seed=int(s), image_size=policy.image_size) for s in seeds[:max(1, min(parallel, len(seeds)))]]
+    envs = [make(task, seed=int(s), image_size=policy.image_size, cameras=cameras)
+            for s in seeds[:max(1, min(parallel, len(seeds)))]]
     results = []
     for start in range(0, len(seeds), len(envs)):
         wave = list(seeds[start:start + len(envs)])
