@@ -130,12 +130,15 @@ class DemonstrationDataset(torch.utils.data.Dataset):
         self.firsts = firsts = np.cumsum(lengths) - lengths                  # first frame of each episode
         self.start = np.repeat(firsts, lengths)                              # first frame of each frame's episode
         self.end = self.start + lengths[self.episode_of]                     # one past its last frame
-        self.frames = {k: np.concatenate([ep[k] for ep in self.episodes]) for k in (*self.cameras, "proprio")}
-        if release_count:
-            counts = np.concatenate([release_counts(ep["actions"]) for ep in self.episodes])
-            self.frames["proprio"] = np.concatenate([self.frames["proprio"], counts[:, None]], axis=1)
-        for ep, first, n in zip(self.episodes, firsts, lengths):
-            ep.update({k: v[first:first + n] for k, v in self.frames.items()})   # views: one copy of the images in memory
+        self.frames = {}
+        for key in (*self.cameras, "proprio"):            # one key at a time, so that the episodes' own copy
+            column = np.concatenate([ep[key] for ep in self.episodes])    # is freed before the next is made
+            if key == "proprio" and release_count:
+                counts = np.concatenate([release_counts(ep["actions"]) for ep in self.episodes])
+                column = np.concatenate([column, counts[:, None]], axis=1)
+            self.frames[key] = column
+            for ep, first, n in zip(self.episodes, firsts, lengths):
+                ep[key] = column[first:first + n]          # views: one copy of the images in memory
         self.actions = self.normalizer.normalize(
             np.concatenate([ep["actions"] for ep in self.episodes]).astype(np.float32)).astype(np.float32)
         ids, pad = self.words.encode([str(ep["instruction"]) for ep in self.episodes])
