@@ -83,13 +83,15 @@ def test_demonstrations_differ_between_seeds():
     assert not np.allclose(a, b)
 
 
-@pytest.mark.parametrize("task, cameras, size", [("object/red_cube_in_bin", ["front", "wrist"], 64),
-                                                  ("dmc/reach_site", ["front", "left"], 84)])
-def test_env_bench_writes_its_numbers(tmp_path, task, cameras, size):
+@pytest.mark.parametrize("task, cameras, size, flags", [("object/red_cube_in_bin", ["front", "wrist"], 64, []),
+                                                         ("dmc/reach_site", ["front", "left"], 84, []),
+                                                         ("dmc/reach_site", ["front", "left", "wrist"], 84,
+                                                          ["--cameras", "front", "left", "wrist"])])
+def test_env_bench_writes_its_numbers(tmp_path, task, cameras, size, flags):
     import json
 
     from tsmask_lite.envs.bench import main
-    main(["--task", task, "--steps", "5", "--repeats", "1", "--json", str(tmp_path / "bench.json")])
+    main(["--task", task, "--steps", "5", "--repeats", "1", "--json", str(tmp_path / "bench.json"), *flags])
     result = json.loads((tmp_path / "bench.json").read_text())
     assert result["cameras"] == cameras and result["image_size"] == size
     assert result["env_steps_per_s"] > 0 and result["renders_per_s_one_camera"] > 0
