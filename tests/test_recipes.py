@@ -59,6 +59,15 @@ def test_the_shipped_policy_header_is_configs_policy_json():
     assert (recipe.decoding.execute, recipe.decoding.temperature) == (2, 2.0)
 
 
+def test_the_shipped_dmc_policy_header_is_configs_dmc_policy_json():
+    """The dmc checkpoint was trained by its recipe (on one thread, beside the regression baseline)."""
+    recipe = train_config_from_file(CONFIGS / "dmc_policy.json")
+    _, meta = load_checkpoint(Path("data/checkpoints/dmc/policy.safetensors"))
+    trained_with = TrainConfig.from_dict(meta["training"]["config"])
+    assert trained_with.override(out=recipe.out, threads=recipe.threads) == recipe
+    assert meta["decoding"] == dataclasses.asdict(recipe.decoding)
+
+
 def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):
     from tsmask_lite.pipeline.train import train
 
