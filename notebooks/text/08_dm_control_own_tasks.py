@@ -234,10 +234,11 @@ assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 # demonstrations per task and evaluated on the same layouts (the commands are in RESULTS.md).
 #
 # **What it shows.** Neither policy reaches the expert: reach is solved two times in three, lift and place
-# far less. Here regression is ahead on lift and level on the rest, the reverse of LIBERO-mini's order. Two
-# changes mattered most (RESULTS.md): with the arm's joint velocities in `proprio`, both policies learned to
-# repeat their last command (a velocity is nearly the previous action) and drove past the target; and the
-# expert's nearer wrist turn (Step 3) doubled regression's lift. Not transferring is a result too.
+# far less; regression leads on lift, the reverse of LIBERO-mini's order. What mattered (RESULTS.md): with the
+# joint velocities in `proprio`, both policies repeated their last command (a velocity is nearly the previous
+# action); the expert's nearer wrist turn (Step 3) doubled regression's lift; a camera on the hand
+# (`make(name, cameras=["front", "left", "wrist"])`) lifts reach to 94% but lowers place. Not transferring is a
+# result too.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
