@@ -139,11 +139,8 @@ WRIST_CAMERA = {"pos": (0.07, 0.0, -0.05), "xyaxes": (0.95, 0.0, -0.31, 0.0, 1.0
 def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True,
              cameras: tuple[str, ...] = DEFAULT_CAMERAS) -> DmcEnvironment:
     """The dm_control environment of ``dmc/...`` task ``name``: dm_control's task and reward,
-    observations ``proprio`` and each view in ``cameras`` (of ``DMC_CAMERAS``; ``render=False``:
-    ``proprio`` only, for expert checks); ``env.task.instruction`` is its instruction."""
-    unknown = [c for c in cameras if c not in DMC_CAMERAS]
-    if unknown or not cameras or len(set(cameras)) != len(cameras):
-        raise ValueError(f"cameras must be distinct names from {DMC_CAMERAS}, got {tuple(cameras)}")
+    observations ``proprio`` and each view in ``cameras`` (of ``DMC_CAMERAS``, checked by ``envs.make``;
+    ``render=False``: ``proprio`` only, for expert checks); ``env.task.instruction`` is its instruction."""
     spec = DMC_TASKS[name]
     task = registry.get_constructor(spec.registry_name)()
     scene = task.root_entity.mjcf_model
