@@ -231,14 +231,14 @@ assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 #
 # `python -m tsmask_lite.evaluate --checkpoint data/checkpoints/dmc/policy.safetensors` evaluates on held-out
 # layouts, 50 per task; its table is read here beside the regression head's, trained on the same 400
-# demonstrations per task and evaluated on the same layouts (the commands are in RESULTS.md).
+# demonstrations per task and evaluated on the same layouts (commands: RESULTS.md).
 #
 # **What it shows.** Neither policy reaches the expert: reach is solved two times in three, lift and place
 # far less; regression leads on lift, the reverse of LIBERO-mini's order. What mattered (RESULTS.md): with the
 # joint velocities in `proprio`, both policies repeated their last command (a velocity is nearly the previous
 # action); the expert's nearer wrist turn (Step 3) doubled regression's lift; a camera on the hand
-# (`make(name, cameras=["front", "left", "wrist"])`) lifts reach to 94% but lowers place. Not transferring is a
-# result too.
+# (`make(name, cameras=["front", "left", "wrist"])`) lifts reach to 94%, while on place the hand often
+# never reaches the brick. Not transferring is a result too.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
