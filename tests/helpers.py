@@ -10,11 +10,13 @@ from tsmask_lite.vlm import LiteVLM, VLMConfig
 INSTRUCTIONS = ["pick up the red cube", "put the blue cube in the bin", "stack red on green"]
 
 
-def tiny_model(T=4, D=3, layers=2, proprio_dim=5, film=True, layer_aligned=True, seed=0) -> tuple[TSMaskModel, WordTokenizer]:
+def tiny_model(T=4, D=3, layers=2, proprio_dim=5, film=True, layer_aligned=True, seed=0,
+               separate_encoders=False) -> tuple[TSMaskModel, WordTokenizer]:
     torch.manual_seed(seed)
     words = WordTokenizer.from_texts(INSTRUCTIONS)
     vlm = LiteVLM(VLMConfig(vocab_size=words.size, max_words=words.max_len, image_size=32, channels=8, width=32,
-                            num_layers=layers, num_heads=4, num_action_queries=2, proprio_dim=proprio_dim, film=film))
+                            num_layers=layers, num_heads=4, num_action_queries=2, proprio_dim=proprio_dim, film=film,
+                            separate_encoders=separate_encoders))
     expert = ActionExpert(ExpertConfig(T=T, D=D, width=32, num_heads=4, num_layers=layers, cond_width=32,
                                        layer_aligned=layer_aligned))
     return TSMaskModel(vlm, expert), words

@@ -313,6 +313,7 @@ def test_dmc_cameras_are_a_choice_of_the_dataset_and_the_policy(tmp_path):
     from tests.test_policy_and_train import tiny_config
     from tsmask_lite.pipeline.collect import collect
     from tsmask_lite.pipeline.evaluate import evaluate
+    from tsmask_lite.pipeline.policy import TSMaskPolicy
     from tsmask_lite.pipeline.train import train
 
     with pytest.raises(ValueError, match=r"distinct views of \('front', 'left', 'wrist'\)"):
@@ -321,8 +322,11 @@ def test_dmc_cameras_are_a_choice_of_the_dataset_and_the_policy(tmp_path):
     assert manifest["cameras"] == ["front", "wrist"]
     with pytest.raises(ValueError, match=r"cameras \['front', 'wrist'\] \(this run: \['front', 'left'\]\)"):
         collect(tmp_path / "d", ["dmc/reach_site"], episodes=1, seed=0, image_size=32)     # resumed differently
-    policy = train(tiny_config(tmp_path / "run", data=str(tmp_path / "d"), steps=1, T=4), progress=False)
+    policy = train(tiny_config(tmp_path / "run", data=str(tmp_path / "d"), steps=1, T=4, separate_encoders=True),
+                   progress=False)
     assert policy.cameras == ("front", "wrist")
+    loaded, _ = TSMaskPolicy.load(tmp_path / "run" / "policy.safetensors")          # one encoder per view, kept
+    assert len(loaded.model.backbone.camera_encoders) == 2 and loaded.model.backbone.image_encoder is None
     evaluate(tmp_path / "run" / "policy.safetensors", ["dmc/reach_site"], 1, rollouts=tmp_path / "roll", progress=False)
     rollout = np.load(next((tmp_path / "roll").glob("*.npz")))
     assert {"front", "wrist"} <= set(rollout.files) and "left" not in rollout.files   # only the policy's views

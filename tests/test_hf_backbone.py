@@ -120,5 +120,7 @@ def test_training_on_a_hugging_face_backbone_saves_loads_and_evaluates(tmp_path)
         loaded.words.encode(["stack the purple cube"])
     with pytest.raises(ValueError, match="aq_readout belongs to the lite VLM"):
         config.override(aq_readout=True).validate()
+    with pytest.raises(ValueError, match="separate_encoders belongs to the lite VLM"):
+        config.override(separate_encoders=True).validate()
     with pytest.raises(ValueError, match="backbone must be 'lite' or 'hf:PATH'"):
         config.override(backbone="qwen").validate()

@@ -37,8 +37,11 @@ def test_vlm_returns_every_layer_and_token_roles():
     assert not torch.allclose(out.hidden_states[0], out.hidden_states[1])
 
 
-def test_cameras_encoded_in_one_call_equal_one_call_per_camera():
-    model, words = tiny_model(layers=3)
+@pytest.mark.parametrize("separate", [False, True])
+def test_each_cameras_tokens_are_its_encoders_output(separate):
+    """Shared: one call on all cameras equals one call per camera. Separate: camera k's tokens come
+    from encoder k, and the encoders are distinct weights that each get a gradient."""
+    model, words = tiny_model(layers=3, separate_encoders=separate)
     vlm = model.backbone.eval()
     batch = tiny_batch(words)
     seen = []
@@ -50,9 +53,21 @@ def test_cameras_encoded_in_one_call_equal_one_call_per_camera():
         n = vlm.config.image_grid ** 2
         for k, name in enumerate(vlm.config.cameras):
             image = batch[name].float() / 255 if batch[name].dtype == torch.uint8 else batch[name]
-            expected = (vlm.image_encoder(image, sentence) + vlm.camera_embedding[k]
+            encoder = vlm.camera_encoders[k] if separate else vlm.image_encoder
+            expected = (encoder(image, sentence) + vlm.camera_embedding[k]
                         + vlm.position_embedding[k * n:(k + 1) * n] + sentence[:, None])
             torch.testing.assert_close(seen[0][:, k * n:(k + 1) * n], expected, rtol=1e-5, atol=1e-5)
+    if separate:
+        assert vlm.image_encoder is None and len(vlm.camera_encoders) == len(vlm.config.cameras) == 2
+        shared, _ = tiny_model(layers=3)
+        encoder_size = sum(p.numel() for p in shared.backbone.image_encoder.parameters())
+        count = sum(p.numel() for p in model.parameters())
+        assert count == sum(p.numel() for p in shared.parameters()) + encoder_size
+        vlm.train()
+        vlm(batch).hidden_states[-1].sum().backward()
+        assert all(e.conv_stack[0].weight.grad.abs().sum() > 0 for e in vlm.camera_encoders)
+        first, second = (e.conv_stack[0].weight for e in vlm.camera_encoders)
+        assert first.data_ptr() != second.data_ptr()
 
 
 def test_instruction_changes_the_vision_tokens_only_with_film():

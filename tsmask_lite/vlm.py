@@ -7,6 +7,8 @@ features per image with an MLP projector into a Qwen2.5-0.5B. Here, at small sca
 
 * each camera image goes through two small CNN branches (a 3x3 conv stack and an 8x8 patchifier,
   standing in for the paper's two vision encoders), concatenated per patch and projected by an MLP;
+  the cameras share these weights, or each has its own (``separate_encoders=True``; the paper
+  encodes its two views with the same encoders);
 * **deviation from the paper:** the CNN branches are FiLM-conditioned on the instruction and the
   pooled instruction embedding is added to every token (``film=True``). A 0.5B language model fuses
   language and vision by attention; a tiny model trained from scratch learned to ignore the
@@ -86,6 +88,7 @@ class VLMConfig:
     pooling: str = "cells"         # "cells": each token keeps its cell's feature map; "average": mean-pool it
     aq_readout: bool = False       # Action Queries start from a linear read-out of all vision tokens
     conv_norm: bool = True         # GroupNorm after every convolution (keeps the image features from collapsing)
+    separate_encoders: bool = False   # one image encoder per camera instead of one shared by all
     proprio_mean: tuple[float, ...] = ()   # proprioception statistics of the training data (empty: 0 and 1)
     proprio_std: tuple[float, ...] = ()
     dropout: float = 0.0
@@ -251,7 +254,9 @@ class LiteVLM(nn.Module):
         self.width, self.num_layers = config.width, config.num_layers
         w = config.width
         self.word_embedding = nn.Embedding(config.vocab_size, w)
-        self.image_encoder = TwinImageEncoder(config) if config.cameras else None
+        self.image_encoder = TwinImageEncoder(config) if config.cameras and not config.separate_encoders else None
+        self.camera_encoders = (nn.ModuleList(TwinImageEncoder(config) for _ in config.cameras)
+                                if config.separate_encoders else None)
         self.camera_embedding = nn.Parameter(torch.zeros(len(config.cameras), 1, w))
         self.proprio_proj = ProprioEncoder(config) if config.proprio_dim else None
         self.action_queries = nn.Parameter(torch.randn(config.num_action_queries, w) * 0.02)
@@ -298,9 +303,13 @@ class LiteVLM(nn.Module):
                 images.append(_as_float_image(batch[name], name, cfg.image_size))
                 if images[-1].shape[0] != b:
                     raise ValueError(f"camera {name!r} has batch {images[-1].shape[0]}, the instruction {b}")
-            # the encoder is shared by the cameras: one call on all of them (fewer, larger operations)
-            tokens = self.image_encoder(torch.cat(images), sentence.repeat(len(images), 1))
-            for k, camera_tokens in enumerate(tokens.unflatten(0, (len(images), -1))):     # per camera
+            if self.camera_encoders is None:
+                # the encoder is shared by the cameras: one call on all of them (fewer, larger operations)
+                per_camera = self.image_encoder(torch.cat(images), sentence.repeat(len(images), 1)).unflatten(
+                    0, (len(images), -1))
+            else:
+                per_camera = [encoder(image, sentence) for encoder, image in zip(self.camera_encoders, images)]
+            for k, camera_tokens in enumerate(per_camera):
                 parts.append(camera_tokens + self.camera_embedding[k])
                 padding.append(torch.zeros(b, cfg.image_grid ** 2, dtype=torch.bool, device=ids.device))
         parts.append(words)

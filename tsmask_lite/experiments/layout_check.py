@@ -50,7 +50,8 @@ def layout_check(policy: TSMaskPolicy, dataset: DemonstrationDataset, task: str,
     vlm = model.backbone
     images = batch["front"].float() / 255.0
     cond = vlm.instruction_vector(batch["instruction_ids"], batch["instruction_padding"])
-    conv_std = [a.std(0).mean().item() for a in vlm.image_encoder.conv_activations(images, cond)]
+    encoder = vlm.image_encoder or vlm.camera_encoders[vlm.config.cameras.index("front")]
+    conv_std = [a.std(0).mean().item() for a in encoder.conv_activations(images, cond)]
     n = len(images)
     tokens = torch.full((n, model.T, model.D), model.mask_id)
     probs = model.logits(batch, tokens).softmax(-1)[:, 0, 0]

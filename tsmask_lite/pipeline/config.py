@@ -79,6 +79,7 @@ class ModelConfig:
     pooling: str = _default_of(VLMConfig, "pooling")
     aq_readout: bool = True           # course-scale: the Action Queries start from a read-out of the vision tokens
     conv_norm: bool = _default_of(VLMConfig, "conv_norm")
+    separate_encoders: bool = _default_of(VLMConfig, "separate_encoders")
     layer_aligned: bool = _default_of(ExpertConfig, "layer_aligned")
     aq_summary: bool = True           # course-scale: every action token gets a read-out of the AQ stream
     binary_dims: str = ""             # regression head: on/off command dimensions, "3" (LIBERO-mini's suction)
@@ -177,6 +178,8 @@ class TrainConfig:
             raise ValueError(f"temperature must be positive, got {self.decoding.temperature}")
         if self.model.backbone != "lite" and not (self.model.backbone.startswith("hf:") and len(self.model.backbone) > 3):
             raise ValueError(f"backbone must be 'lite' or 'hf:PATH' (a Hugging Face causal LM), got {self.model.backbone!r}")
+        if self.model.backbone != "lite" and self.model.separate_encoders:
+            raise ValueError("separate_encoders belongs to the lite VLM; the hf: backbone shares one image encoder")
         if self.model.backbone != "lite" and self.model.head != "tsmask":
             raise ValueError("a Hugging Face backbone is wired to the TS-Mask expert only")
         if self.model.backbone != "lite" and self.model.aq_readout:

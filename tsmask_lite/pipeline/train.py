@@ -139,7 +139,7 @@ def make_policy(config: TrainConfig, dataset: DemonstrationDataset) -> TSMaskPol
                     num_layers=m.num_layers, num_heads=m.num_heads,
                     num_action_queries=m.num_action_queries, film=m.film,
                     keypoints=m.keypoints, pooling=m.pooling, aq_readout=m.aq_readout,
-                    conv_norm=m.conv_norm,
+                    conv_norm=m.conv_norm, separate_encoders=m.separate_encoders,
                     proprio_mean=tuple(proprio_mean), proprio_std=tuple(proprio_std))
     D = dataset.actions.shape[1]
     if m.backbone.startswith("hf:"):
