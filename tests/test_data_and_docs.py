@@ -209,11 +209,12 @@ def run_column(name, cell, sets, test, full_test, shipped, bench, head):
 
 
 def check_runs(where, arguments, rows):
-    """One row per trained policy and decoding setting; its ``JSON`` cell names its evaluation files."""
+    """One row per trained policy and decoding setting; its ``JSON`` cell names its evaluation files. The
+    McNemar columns pair each row's Table I with the shipped policy's, or with ``reference=FILE``'s."""
     from tsmask_lite.pipeline.evaluate import first_episodes
 
     options = dict(a.split("=", 1) for a in arguments)
-    shipped = load(ROOT / "data/results/table1.json")
+    shipped = load(ROOT / options.get("reference", "data/results/table1.json"))
     bench = median_bench(resolve(options["bench"])) if "bench" in options else None
     cited = []
     for row in rows:
@@ -487,7 +488,8 @@ REQUIRED = {
                    "data/results/heads/tsmask_greedy.json", "data/results/heads/autoregressive_sampled.json",
                    "data/results/heads/autoregressive_greedy.json", "data/results/heads/regression.json",
                    "data/results/replicates/torchrun/table1.json", "data/results/replicates/seed1/table1.json",
-                   "data/results/replicates/seed2/table1.json",
+                   "data/results/replicates/seed2/table1.json", "data/results/replicates/seed3/table1.json",
+                   "data/results/replicates/seed0/table1.json", "data/results/replicates.json",
                    "data/results/bench/shipped_policy_run_1.json",
                    "data/results/shipped_decoding/temperature_2.0_execute_2_validation.json",
                    "data/results/expert_check.json", "data/results/dmc_expert_check.json",

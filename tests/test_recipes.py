@@ -9,6 +9,7 @@ import pytest
 from tsmask_lite.pipeline.config import TrainConfig, leaf_owners, train_config_from_file
 from tsmask_lite.utils.checkpoint import load_checkpoint
 from tsmask_lite.utils.recipe import load_recipe
+from tsmask_lite.vlm import VLMConfig
 
 CONFIGS = Path("configs")
 POLICY_RECIPE = CONFIGS / "policy.json"
@@ -54,7 +55,8 @@ def test_the_shipped_policy_header_is_configs_policy_json():
     recipe = train_config_from_file(POLICY_RECIPE)
     _, meta = load_checkpoint(SHIPPED)
     trained_with = TrainConfig.from_dict(meta["training"]["config"])
-    assert trained_with.override(out=recipe.out) == recipe
+    assert trained_with.override(out=recipe.out, threads=recipe.threads) == recipe      # threads: the machine's
+    assert recipe.seed == trained_with.seed == 4, "the seed the replicates' rule chose"
     assert meta["decoding"] == dataclasses.asdict(recipe.decoding)
     assert (recipe.decoding.execute, recipe.decoding.temperature) == (2, 2.0)
 
@@ -80,8 +82,9 @@ def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):
     _, shipped = load_checkpoint(SHIPPED)
     assert written["decoding"] == shipped["decoding"]
     assert written["expert"] == shipped["expert"]
-    assert {k: v for k, v in written["vlm"].items() if k not in DATA_DERIVED_VLM} == \
-        {k: v for k, v in shipped["vlm"].items() if k not in DATA_DERIVED_VLM}
+    written_vlm, shipped_vlm = (VLMConfig.from_dict(h["vlm"]).to_dict() for h in (written, shipped))   # defaults filled
+    assert {k: v for k, v in written_vlm.items() if k not in DATA_DERIVED_VLM} == \
+        {k: v for k, v in shipped_vlm.items() if k not in DATA_DERIVED_VLM}
     config = TrainConfig.from_dict(written["training"]["config"]).flat()
     assert {k: v for k, v in config.items() if k not in short} == \
         {k: v for k, v in recipe.flat().items() if k not in short}
@@ -142,5 +145,7 @@ def test_the_baseline_recipes_are_the_shipped_recipe_with_another_head(head):
     differs = {k for k, v in baseline.flat().items() if shipped[k] != v}
     head_fields = {"head", "out", "aq_summary", "aux_weight", "binary_dims"}
     decoding = {"temperature", "greedy", "execute"}         # each family's own decoding, chosen on validation
-    assert differs <= head_fields | decoding, sorted(differs - head_fields - decoding)
+    seed = {"seed"}        # the heads table compares seed-0 runs; the shipped TS-Mask policy is the replicates' seed 4
+    assert differs <= head_fields | decoding | seed, sorted(differs - head_fields - decoding - seed)
+    assert baseline.seed == 0
     assert baseline.model.head == head and (baseline.model.binary_dims == "3") == (head == "regression")

@@ -22,7 +22,7 @@ def spec_with(names: list[str], shipped: str, extra: list[dict] = ()) -> dict:
 def test_rows_come_from_the_runs_files_and_pair_with_the_shipped_run():
     result = rep.replicates(spec_with(["seed 0", "seed 1", "seed 2"], "seed 0"), ROOT)
     rows = {r["name"]: r for r in result["runs"]}
-    table1 = json.loads((ROOT / "data/results/table1.json").read_text())
+    table1 = json.loads((ROOT / "data/results/replicates/seed0/table1.json").read_text())
     assert rows["seed 0"]["average_success"] == table1["average_success"]
     assert rows["seed 0"]["long_success"] == table1["suites"]["long"]
     lo, hi = rows["seed 0"]["long_interval"]

@@ -185,15 +185,16 @@ assert log[-1]["loss"] < log[0]["loss"] - 0.3, "the loss fell"
 # normaliser statistics, the vocabulary, the decoding settings and the code version. Loading it runs no pickled
 # code. Set `TRAIN_SHIPPED_FROM_SCRATCH = True` in the setup cell to retrain it here instead (first
 # `python -m tsmask_lite.collect --config configs/policy.json`, from the repository root). On the machine the course
-# is measured on (2 cores, torch 2.13.0, 2 threads) the retrain gives the shipped weights bit for bit, and the cell
-# below checks it when you retrain; another CPU, torch version or thread count gives a different run of the same
-# recipe, and runs of this recipe differ in success by several points (notebook 07). Below, the logged loss and
+# is measured on (2 cores, torch 2.13.0, the one thread the shipped run used) the retrain gives the shipped weights
+# bit for bit, and the cell below checks it when you retrain; another CPU, torch version or thread count gives a
+# different run of the same recipe, and runs of this recipe differ in success by several points (notebook 07). Below, the logged loss and
 # the held-out accuracy of greedily decoded chunks; the log's `val_mae` is their mean absolute action error.
 
 # %%
 shipped, meta = TSMaskPolicy.load(SHIPPED)
 if TRAIN_SHIPPED_FROM_SCRATCH:          # the shipped recipe, trained here (paths relative to notebooks/)
-    train(recipe.override(data="../data/cache/demos160", out="../data/cache/shipped_run"))
+    train(recipe.override(data="../data/cache/demos160", out="../data/cache/shipped_run",
+                          threads=meta["training"]["config"]["threads"]))
     SHIPPED, SHIPPED_LOG = Path("../data/cache/shipped_run/policy.safetensors"), Path("../data/cache/shipped_run/log.jsonl")
     reference = shipped.model.state_dict()
     shipped, meta = TSMaskPolicy.load(SHIPPED)
@@ -205,7 +206,7 @@ print(f"steps {info['steps']}, wall time {info['wall_s'] / 60:.1f} min on {info[
 print("command:", info["command"])
 trained_with = TrainConfig.from_dict(info["config"])
 print("task weights:", trained_with.data.task_weights or "none (every window equally often)")
-assert trained_with.override(out=recipe.out) == recipe, "the shipped header records configs/policy.json"
+assert trained_with.override(out=recipe.out, threads=recipe.threads) == recipe, "the header records configs/policy.json"
 print("parameters:", shipped.model.parameter_counts())
 print("decoding:", meta["decoding"], "| code version:", meta["code_version"])
 
@@ -308,8 +309,8 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - `python -m tsmask_lite.train` is one config, resumable without loss, writing `safetensors` checkpoints that
 #   carry everything needed to run the policy.
 # - The shipped policy's curves and the learned bridge (attention per stream and layer, $\tanh(g)$) show what
-#   training changed: the training loss kept falling, and held-out action error went from 0.23 at step 1,000 to
-#   0.18 at step 6,000 (an early, blind policy stalled at 0.25). Notebook 07 measures what that means in the
+#   training changed: the training loss kept falling, and held-out action error went from 0.21 at step 1,000 to
+#   0.185 at step 4,000, then stayed there (an early, blind policy stalled at 0.25). Notebook 07 measures what that means in the
 #   environment.
 #
 # **Next:** 07 · evaluate the policy in the environment, the course-scale versions of the paper's tables, and

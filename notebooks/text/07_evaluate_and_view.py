@@ -101,14 +101,14 @@ assert all(0 <= r <= 1 for r in here["tasks"].values())
 # A success rate from $n$ episodes is a binomial estimate, so each comes with a 95% Wilson interval (you write it
 # in the exercise). With 150 episodes per suite the intervals are still 6 to 11 points wide.
 #
-# **What it shows.** 93.5% on average: nearly every spatial and object episode, fewer on goal and long, which
+# **What it shows.** 96.2% on average: every spatial and object episode, fewer on goal and long, which
 # fail mostly at stacking. The paper used a 0.5B pretrained backbone; ours has 607k parameters trained from
 # scratch on two CPU cores: a sanity check at small scale, not a reproduction.
 #
 # Two runs on the *same* layouts are compared layout by layout (`paired_comparison`, an exact McNemar test):
-# only the layouts one run solved and the other did not say which is better; the printout compares two other
-# decoding settings of the same weights. Caution: retraining with another seed moves Table I by up to 4 points
-# and long by up to 11 (RESULTS.md, "Replicate runs").
+# only the layouts one run solved and the other did not say which is better; the printout compares decoding
+# settings of the seed-0 weights. The last lines are five training seeds of the recipe (validation chose seed 4
+# to ship): a policy you retrain lands anywhere in that spread.
 
 # %%
 table1 = json.loads((RESULTS / "table1.json").read_text())
@@ -119,11 +119,19 @@ intervals = [table1["intervals"][s] for s in SUITES] + [table1["intervals"]["ave
 print(f"{'':>10} {'course':>8} {'95% interval':>16} {'paper':>7}")
 for name, rate, (lo, hi) in zip(rows, ours, intervals):
     print(f"{name:>10} {100 * rate:7.1f}% {100 * lo:7.1f}-{100 * hi:5.1f}% {PAPER_TABLE_I[name]:6.1f}%")
+seed0 = json.loads((RESULTS / "replicates" / "seed0" / "table1.json").read_text())
 for name, label in [("shipped_decoding/temperature_2.0_execute_4_table1.json", "execute 4, temperature 2.0"),
                     ("shipped_decoding/temperature_1.6_execute_4_table1.json", "execute 4, temperature 1.6")]:
-    paired = paired_comparison(table1, json.loads((RESULTS / name).read_text()))   # the same 600 layouts
-    print(f"shipped header against {label}: layouts solved only by the shipped {paired['a_only']}, "
-          f"only by the other {paired['b_only']}, exact McNemar p = {paired['p_value']:.3f}")
+    paired = paired_comparison(seed0, json.loads((RESULTS / name).read_text()))   # the same 600 layouts
+    print(f"seed 0, header against {label}: layouts solved only with the header {paired['a_only']}, "
+          f"only with the other {paired['b_only']}, exact McNemar p = {paired['p_value']:.3f}")
+replicates = json.loads((RESULTS / "replicates.json").read_text())
+seeds = [run for run in replicates["runs"] if run["replicate"]]
+for key in ("average_success", "long_success"):
+    print(f"{key} over {len(seeds)} training seeds of {replicates['recipe']}:",
+          ", ".join(f"{100 * run[key]:.1f}%" for run in seeds))
+shipped = next(run for run in seeds if run["name"] == replicates["chosen"])
+assert len(seeds) == replicates["replicates"] >= 5 and shipped["average_success"] == table1["average_success"]
 
 x = np.arange(len(rows))
 fig, ax = plt.subplots(figsize=(8, 3.6))
@@ -434,13 +442,14 @@ assert result.status in ("correct", "not attempted yet"), result.message
 #
 # - `python -m tsmask_lite.evaluate` measures success on held-out layouts with 95% Wilson intervals and diagnoses
 #   every failure; two runs on the same layouts are compared layout by layout with an exact McNemar test.
-# - The shipped policy succeeds in 93.5% of 600 episodes, below the paper's 95.7% at a scale a million times
-#   smaller; its failures are mostly stacking, and in the two-stage tasks, doing the second stage in the wrong place.
+# - The shipped policy succeeds in 96.2% of 600 episodes (the paper: 95.7%, a model a million times larger;
+#   five training seeds: 90.0 to 96.2%); its failures are mostly stacking, and in the two-stage tasks, doing the
+#   second stage in the wrong place.
 # - Behind one VLM, with the same recipe and each family's practice: TS-Mask beats the regression and
 #   autoregressive heads, and the regression head, best offline, is not best in closed loop. Judge a policy in
 #   closed loop.
-# - Offline, the step unroll is resolved better than none. In closed loop (one seed so far), 1D masks lose on
-#   long unless they mask as many tokens as 2D.
+# - Offline, the step unroll is resolved better than none. In closed loop (three seeds), 1D masks lose on
+#   long unless they mask as many tokens as 2D, neither resolved.
 #
 # **Next:** every result and its command is in RESULTS.md, every deviation from the paper in `docs/design.md`.
-# To go further, retrain with another seed (notebook 06) and compare it with the shipped policy using your `mcnemar`.
+# To go further, retrain with a sixth seed (notebook 06) and compare it with the shipped policy using your `mcnemar`.

@@ -5,12 +5,13 @@ commands (RESULTS.md, "How the numbers are made"). A spec file names, per run, i
 the ``evaluate`` JSONs and training log it produced, the rule that chooses the shipped run (stated
 before the runs) and the targets. This command reads them and writes one JSON: per run its average
 and long success on Table I with their Wilson intervals, the validation episodes solved ("of 170"),
-the long-suite stage confusions (``evaluate.stage_confusion``), the training minutes and seconds per
-step from its log (hosts differ: compare those as ratios only), and its Table I layouts paired with
-the shipped run's (``evaluate.paired_comparison``); then the spread over the replicate runs, how
-many meet each target (``targets_met`` stays false while a run is missing) and the run the rule
-chooses. It evaluates nothing itself; a run whose files are missing is listed under ``missing`` and
-left out, so the table can be made while runs go on.
+the long-suite stage confusions (``evaluate.stage_confusion``; None for an evaluation older than
+that diagnosis), the training minutes and seconds per step from its log (hosts differ: compare
+those as ratios only), and its Table I layouts paired with the shipped run's
+(``evaluate.paired_comparison``); then the spread over the replicate runs, how many meet each
+target (``targets_met`` stays false while a run is missing) and the run the rule chooses. It
+evaluates nothing itself; a run whose files are missing is listed under ``missing`` and left out,
+so the table can be made while runs go on.
 
     python -m tsmask_lite.experiments.replicates --config configs/experiments/replicates.json \\
         --json data/results/replicates.json
@@ -27,7 +28,7 @@ import numpy as np
 
 from tsmask_lite.envs import list_tasks
 from tsmask_lite.experiments.choose_decoding import solved_of_validation
-from tsmask_lite.pipeline.evaluate import paired_comparison, stage_confusion
+from tsmask_lite.pipeline.evaluate import paired_comparison
 from tsmask_lite.pipeline.train import read_log
 from tsmask_lite.utils.atomic import require_writable, write_json_atomic
 
@@ -64,7 +65,9 @@ def run_row(run: dict, root: Path) -> dict:
     solved, of = solved_of_validation(files["validation"], files["weak_tasks"])
     timed = [r for r in log if "elapsed_s" in r]
     steps, seconds = timed[-1]["step"], timed[-1]["elapsed_s"]
-    confusions = sum(stage_confusion(f) for t in list_tasks("long") for f in table1["failures"].get(t, []))
+    # evaluations written before the diagnoses measured the distance to earlier goals cannot tell: None
+    confusions = (sum(table1["stage_confusions"][t] for t in list_tasks("long"))
+                  if "stage_confusions" in table1 else None)
     return {"name": run["name"], "recipe": run["recipe"], "seed": run["seed"], "replicate": run["replicate"],
             "average_success": table1["average_success"], "average_interval": list(table1["intervals"]["average"]),
             "long_success": table1["suites"]["long"], "long_interval": list(table1["intervals"]["long"]),
