@@ -50,7 +50,8 @@ def layout_check(policy: TSMaskPolicy, dataset: DemonstrationDataset, task: str,
     vlm = model.backbone
     images = batch["front"].float() / 255.0
     cond = vlm.instruction_vector(batch["instruction_ids"], batch["instruction_padding"])
-    encoder = vlm.image_encoder or vlm.camera_encoders[vlm.config.cameras.index("front")]
+    encoder = (vlm.image_encoder if vlm.image_encoder is not None
+               else vlm.camera_encoders[vlm.config.cameras.index("front")])
     conv_std = [a.std(0).mean().item() for a in encoder.conv_activations(images, cond)]
     n = len(images)
     tokens = torch.full((n, model.T, model.D), model.mask_id)
