@@ -40,28 +40,34 @@ class RotaryEmbedding(nn.Module):
         if head_dim % 2:
             raise ValueError(f"RoPE needs an even head dimension, got {head_dim}")
         self.head_dim = head_dim
-        self._rotations: dict[tuple, torch.Tensor] = {}
+        self._tables: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
         self.register_buffer("inv_freq", base ** (-torch.arange(0, head_dim, 2, dtype=torch.float32) / head_dim),
                              persistent=False)
 
-    def rotation(self, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-        """The rotations of positions 0..n-1 as (n, head_dim, head_dim) matrices (cached: the
-        same for every layer call, so ReMask's iterations do not recompute sines and cosines)."""
+    def tables(self, n: int, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor,
+                                                                               torch.Tensor]:
+        """cos and sin of positions 0..n-1's angles, (n, head_dim), each angle repeated for its pair, and
+        the pair swap (head_dim, head_dim), ``x @ swap == (-x_1, x_0, -x_3, x_2, ...)``; cached: the same
+        for every layer call, so ReMask's iterations do not recompute sines and cosines."""
         key = (n, dtype, device)
-        if key not in self._rotations:
+        if key not in self._tables:
             with torch.inference_mode(False):     # a cache filled during inference must still serve training
-                basis = torch.eye(self.head_dim, dtype=dtype, device=device)[:, None, :].expand(-1, n, -1)  # (hd, n, hd)
-                # row i of matrix p is basis vector i rotated to position p, so x_p @ R[p] rotates x_p
-                self._rotations[key] = self(basis, torch.arange(n, device=device)).transpose(0, 1).contiguous()
-        return self._rotations[key]
+                angles = torch.arange(n, device=device, dtype=dtype)[:, None] * self.inv_freq.to(dtype)[None, :]
+                angles = torch.stack((angles, angles), dim=-1).flatten(-2)          # (n, head_dim): one per pair
+                pair = torch.tensor([[0.0, 1.0], [-1.0, 0.0]], dtype=dtype, device=device)
+                swap = torch.kron(torch.eye(self.head_dim // 2, dtype=dtype, device=device), pair)
+                self._tables[key] = (angles.cos(), angles.sin(), swap)
+        return self._tables[key]
 
     def forward(self, x: torch.Tensor, positions: torch.Tensor | None = None) -> torch.Tensor:
         """Rotate ``x`` (..., N, head_dim) at integer ``positions`` (N,); ``None`` means 0..N-1, done
-        as one batched matrix product with the cached ``rotation`` (the same result)."""
+        as ``x cos + (x @ swap) sin`` with the cached ``tables`` (the same rotation in four operations, not
+        the pairs' slicing and stacking)."""
         if positions is None:
             if x.shape[-1] != self.head_dim:
                 raise ValueError(f"expected x (..., N, {self.head_dim}), got {tuple(x.shape)}")
-            return torch.einsum("...nd,nde->...ne", x, self.rotation(x.shape[-2], x.dtype, x.device))
+            cos, sin, swap = self.tables(x.shape[-2], x.dtype, x.device)
+            return x * cos + (x @ swap) * sin
         if x.shape[-1] != self.head_dim or positions.shape != (x.shape[-2],):
             raise ValueError(f"expected x (..., {positions.shape[0] if positions.dim() else '?'}, {self.head_dim}) "
                              f"and positions (N,), got {tuple(x.shape)} and {tuple(positions.shape)}")
