@@ -159,6 +159,9 @@ def test_rope_fast_path_equals_the_written_out_rotation_and_caches_it():
     rope = RotaryEmbedding(8)
     x = torch.randn(2, 3, 5, 8)
     torch.testing.assert_close(rope(x), rope(x, torch.arange(5)), atol=1e-6, rtol=1e-5)
+    assert rope.rotation(5, torch.float32, x.device) is rope.rotation(5, torch.float32, x.device)
+    rope.swap_form = True                                     # the form exported graphs use
+    torch.testing.assert_close(rope(x), rope(x, torch.arange(5)), atol=1e-6, rtol=1e-5)
     assert rope.tables(5, torch.float32, x.device) is rope.tables(5, torch.float32, x.device)
     with pytest.raises(ValueError, match="expected x"):
         rope(torch.randn(2, 5, 6))

@@ -70,3 +70,17 @@ def test_onnx_decoding_reports_non_finite_logits():
         model.expert.head[-1].bias.fill_(float("nan"))
     with pytest.raises(ValueError, match="NaN or inf logits"):
         OnnxReMask(model).decode(uint8_batch(words, 1), 2, greedy=True)
+
+
+def test_the_exported_graph_rotates_without_einsum_and_torch_keeps_its_form():
+    onnx = pytest.importorskip("onnx")
+    from tsmask_lite.bridge import RotaryEmbedding
+    from tsmask_lite.pipeline.onnx_decoding import _DecodeGraph, _example, _export
+
+    model, _ = tiny_model()
+    model.eval()
+    example = _example(model, 1)
+    graph = _export(_DecodeGraph(model, list(example), 2, 1.0, True, "remask"), tuple(example.values()), list(example))
+    ops = {node.op_type for node in onnx.load_from_string(graph).graph.node}
+    assert "Einsum" not in ops and "MatMul" in ops
+    assert not any(m.swap_form for m in model.modules() if isinstance(m, RotaryEmbedding))   # eager unchanged

@@ -40,9 +40,22 @@ class RotaryEmbedding(nn.Module):
         if head_dim % 2:
             raise ValueError(f"RoPE needs an even head dimension, got {head_dim}")
         self.head_dim = head_dim
+        self._rotations: dict[tuple, torch.Tensor] = {}
         self._tables: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        self.swap_form = False           # rotate with ``tables``, not ``rotation`` (``forward``)
         self.register_buffer("inv_freq", base ** (-torch.arange(0, head_dim, 2, dtype=torch.float32) / head_dim),
                              persistent=False)
+
+    def rotation(self, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """The rotations of positions 0..n-1 as (n, head_dim, head_dim) matrices (cached: the
+        same for every layer call, so ReMask's iterations do not recompute sines and cosines)."""
+        key = (n, dtype, device)
+        if key not in self._rotations:
+            with torch.inference_mode(False):     # a cache filled during inference must still serve training
+                basis = torch.eye(self.head_dim, dtype=dtype, device=device)[:, None, :].expand(-1, n, -1)  # (hd, n, hd)
+                # row i of matrix p is basis vector i rotated to position p, so x_p @ R[p] rotates x_p
+                self._rotations[key] = self(basis, torch.arange(n, device=device)).transpose(0, 1).contiguous()
+        return self._rotations[key]
 
     def tables(self, n: int, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor,
                                                                                torch.Tensor]:
@@ -61,13 +74,17 @@ class RotaryEmbedding(nn.Module):
 
     def forward(self, x: torch.Tensor, positions: torch.Tensor | None = None) -> torch.Tensor:
         """Rotate ``x`` (..., N, head_dim) at integer ``positions`` (N,); ``None`` means 0..N-1, done
-        as ``x cos + (x @ swap) sin`` with the cached ``tables`` (the same rotation in four operations, not
-        the pairs' slicing and stacking)."""
+        as one batched matrix product with the cached ``rotation``, or with ``swap_form`` as
+        ``x cos + (x @ swap) sin`` from the cached ``tables``: the same rotation, float rounding apart
+        (about 2e-7). An exported graph runs the four operations several times faster than an ``Einsum``
+        (``pipeline/onnx_decoding.py``); torch keeps the matrices, with which every shipped run trained."""
         if positions is None:
             if x.shape[-1] != self.head_dim:
                 raise ValueError(f"expected x (..., N, {self.head_dim}), got {tuple(x.shape)}")
-            cos, sin, swap = self.tables(x.shape[-2], x.dtype, x.device)
-            return x * cos + (x @ swap) * sin
+            if self.swap_form:
+                cos, sin, swap = self.tables(x.shape[-2], x.dtype, x.device)
+                return x * cos + (x @ swap) * sin
+            return torch.einsum("...nd,nde->...ne", x, self.rotation(x.shape[-2], x.dtype, x.device))
         if x.shape[-1] != self.head_dim or positions.shape != (x.shape[-2],):
             raise ValueError(f"expected x (..., {positions.shape[0] if positions.dim() else '?'}, {self.head_dim}) "
                              f"and positions (N,), got {tuple(x.shape)} and {tuple(positions.shape)}")

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from tsmask_lite.bridge import RotaryEmbedding
 from tsmask_lite.decoding import draw_uniform, remask_counts, remask_decode
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.utils.runtime import layers_op_by_op
@@ -102,9 +103,25 @@ def _attention_as_products() -> Iterator[None]:
         F.scaled_dot_product_attention = original
 
 
+@contextlib.contextmanager
+def _rope_swap_form(module: nn.Module) -> Iterator[None]:
+    """While exporting, every RoPE of ``module`` rotates as ``x cos + (x @ swap) sin``
+    (``RotaryEmbedding.swap_form``): ONNX Runtime ran the eager form's ``Einsum`` about 4x slower
+    than these four operations, and a chunk has 48 rotations."""
+    ropes = [m for m in module.modules() if isinstance(m, RotaryEmbedding)]
+    for rope in ropes:
+        rope.swap_form = True
+    try:
+        yield
+    finally:
+        for rope in ropes:
+            rope.swap_form = False
+
+
 def _export(module: nn.Module, args: tuple[torch.Tensor, ...], names: list[str]) -> bytes:
     buffer = io.BytesIO()
-    with layers_op_by_op(), _attention_as_products(), warnings.catch_warnings(), torch.no_grad():
+    with layers_op_by_op(), _attention_as_products(), _rope_swap_form(module), warnings.catch_warnings(), \
+            torch.no_grad():
         warnings.simplefilter("ignore")                      # the exporter's deprecation and tracer notices
         torch.onnx.export(module, args, buffer, input_names=names, output_names=["tokens", "finite"],
                           opset_version=17, dynamo=False)
