@@ -108,14 +108,14 @@ def _rope_swap_form(module: nn.Module) -> Iterator[None]:
     """While exporting, every RoPE of ``module`` rotates as ``x cos + (x @ swap) sin``
     (``RotaryEmbedding.swap_form``): ONNX Runtime ran the eager form's ``Einsum`` about 4x slower
     than these four operations, and a chunk has 48 rotations."""
-    ropes = [m for m in module.modules() if isinstance(m, RotaryEmbedding)]
+    ropes = {m: m.swap_form for m in module.modules() if isinstance(m, RotaryEmbedding)}
     for rope in ropes:
         rope.swap_form = True
     try:
         yield
     finally:
-        for rope in ropes:
-            rope.swap_form = False
+        for rope, form in ropes.items():
+            rope.swap_form = form
 
 
 def _export(module: nn.Module, args: tuple[torch.Tensor, ...], names: list[str]) -> bytes:
