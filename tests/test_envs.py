@@ -364,3 +364,66 @@ def test_dmc_environment_ends_at_success_sums_the_return_and_refuses_bad_actions
         env.step(np.full(9, np.nan))
     with pytest.raises(ValueError, match=r"shape \(9,\)"):
         env.step(np.zeros(4))
+
+
+def test_dmc_expert_resumes_a_held_brick_and_otherwise_starts_the_approach():
+    from tsmask_lite.envs.dmc import DmcExpert, make_dmc
+
+    env = make_dmc("dmc/lift_brick", seed=0, render=False)
+    env.random_state.seed(2)
+    env.reset()
+    expert = DmcExpert(env)
+    fresh = DmcExpert(env)
+    fresh.resume(env.physics)
+    assert fresh.phase == "above"                        # nothing in the hand at the start
+    while expert.phase != "lift":
+        env.step(expert.act(env.physics))
+    for _ in range(10):                                  # the brick off the table, in the closed hand
+        env.step(expert.act(env.physics))
+    taken_over = DmcExpert(env)
+    taken_over.resume(env.physics)
+    tcp = env.physics.bind(env.task.hand.tool_center_point).xpos
+    assert taken_over.phase == "lift" and np.allclose(taken_over.anchor, tcp)
+
+
+def test_takeover_demonstrations_start_where_the_policy_left_the_arm(tmp_path):
+    """The policy acts for the drawn number of steps, unrecorded; the first recorded frame is the state
+    it left, and the base dataset's episodes are listed (linked, not re-recorded) before the new ones."""
+    import json
+
+    from tests.test_policy_and_train import tiny_config
+    from tsmask_lite.pipeline.collect import collect, run_policy, takeover_step
+    from tsmask_lite.pipeline.data import DemonstrationDataset, manifest_fingerprint
+    from tsmask_lite.pipeline.policy import TSMaskPolicy
+    from tsmask_lite.pipeline.train import train
+
+    base = collect(tmp_path / "d", ["dmc/reach_site"], episodes=1, seed=0, image_size=32)
+    train(tiny_config(tmp_path / "run", data=str(tmp_path / "d"), steps=1, T=4), progress=False)
+    checkpoint = str(tmp_path / "run" / "policy.safetensors")
+    with pytest.raises(ValueError, match="image_size"):
+        collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=48,
+                takeover=(checkpoint, 6, 6), base=tmp_path / "d")
+    manifest = collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=32,
+                       takeover=(checkpoint, 6, 6), base=tmp_path / "d")
+    assert [e["file"] for e in manifest["episodes"]] == ["episodes/dmc__reach_site__0000.npz",
+                                                         "episodes/dmc__reach_site__0001.npz"]
+    assert manifest["base"]["fingerprint"] == manifest_fingerprint(base) and manifest["takeover"]["steps"] == [6, 6]
+    linked = tmp_path / "t" / manifest["episodes"][0]["file"]
+    assert linked.read_bytes() == (tmp_path / "d" / base["episodes"][0]["file"]).read_bytes()
+    episode = np.load(tmp_path / "t" / manifest["episodes"][1]["file"])
+    # numbered, and so seeded, after the base's one episode per task
+    assert int(episode["seed"]) == 501 and int(episode["takeover_step"]) == 6 == takeover_step(501, 6, 6)
+
+    env = make("dmc/reach_site", seed=501, image_size=32)        # the state the policy leaves after 6 steps
+    env.random_state.seed(501)
+    start = env.reset()
+    reset_qpos = env.physics.data.qpos.copy()
+    policy = TSMaskPolicy.load(checkpoint)[0]
+    run_policy(env, start, policy, 6, 501)
+    np.testing.assert_allclose(episode["qpos"][0], env.physics.data.qpos, atol=1e-9)
+    assert not np.allclose(episode["qpos"][0], reset_qpos)
+    assert len(DemonstrationDataset(tmp_path / "t", T=4).episodes) == 1 + bool(episode["success"])
+    with pytest.raises(ValueError, match="takeover"):           # resumed with another policy or steps
+        collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=32,
+                takeover=(checkpoint, 2, 9), base=tmp_path / "d")
+    assert json.loads((tmp_path / "t" / "manifest.json").read_text())["episodes"] == manifest["episodes"]

@@ -137,10 +137,11 @@ WRIST_CAMERA = {"pos": (0.07, 0.0, -0.05), "xyaxes": (0.95, 0.0, -0.31, 0.0, 1.0
 
 
 def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: bool = True,
-             cameras: tuple[str, ...] = DEFAULT_CAMERAS) -> DmcEnvironment:
+             cameras: tuple[str, ...] = DEFAULT_CAMERAS, time_limit: float | None = None) -> DmcEnvironment:
     """The dm_control environment of ``dmc/...`` task ``name``: dm_control's task and reward,
     observations ``proprio`` and each view in ``cameras`` (of ``DMC_CAMERAS``, checked by ``envs.make``;
-    ``render=False``: ``proprio`` only, for expert checks); ``env.task.instruction`` is its instruction."""
+    ``render=False``: ``proprio`` only, for expert checks); ``env.task.instruction`` is its instruction.
+    ``time_limit`` (s) defaults to the task's."""
     spec = DMC_TASKS[name]
     task = registry.get_constructor(spec.registry_name)()
     scene = task.root_entity.mjcf_model
@@ -164,8 +165,9 @@ def make_dmc(name: str, seed: int | None = None, image_size: int = 84, render: b
     task.task_observables["proprio"] = proprio
     task.instruction = spec.instruction
     task.spec_name = name
-    return DmcEnvironment(task, time_limit=spec.time_limit, random_state=seed,
-                                strip_singleton_obs_buffer_dim=True, raise_exception_on_physics_error=True)
+    return DmcEnvironment(task, time_limit=spec.time_limit if time_limit is None else time_limit,
+                          random_state=seed, strip_singleton_obs_buffer_dim=True,
+                          raise_exception_on_physics_error=True)
 
 
 class DmcExpert:
@@ -268,6 +270,20 @@ class DmcExpert:
         # scaled as a whole into the actuators' range, not clipped per joint: clipping one joint
         # would turn the motion off its direction (near a singularity the arm then drifts away)
         return velocity / max(1.0, float(np.max(velocity / np.where(velocity > 0, self.high[:6], self.low[:6]))))
+
+    HELD_M, HELD_CLOSURE = 0.03, 1.0   # a brick within this of the pinch site, fingers closed past this (rad): held
+
+    def resume(self, physics) -> None:
+        """Pick the phase from the state, for an expert that takes over an episode another controller
+        started: a brick in the closed hand is lifted (lift plan) or carried (place plan), anything else
+        starts from the approach."""
+        if self.plan == "reach":
+            return
+        tcp = physics.bind(self.task.hand.tool_center_point).xpos
+        closure = float(np.mean(physics.bind(self.task.hand.joints).qpos))
+        if np.linalg.norm(self._prop(physics)[0] - tcp) < self.HELD_M and closure > self.HELD_CLOSURE:
+            self._go("lift" if self.plan == "lift" else "carry")
+            self.anchor = tcp.copy()
 
     def _go(self, phase: str) -> None:
         self.phase, self.since = phase, self.steps

@@ -67,22 +67,45 @@ def episode_path(out: Path, task: str, episode: int) -> Path:
 POST_SUCCESS_STEPS = 6
 
 
+def run_policy(env, timestep, policy, steps: int, seed: int):
+    """Execute ``policy`` (a ``TSMaskPolicy``, chunks as in evaluation) for ``steps`` control steps
+    from ``timestep``, or until the episode ends; returns the last timestep."""
+    import torch
+
+    from tsmask_lite.pipeline.policy import ChunkController
+
+    controller = ChunkController(policy, 1, torch.Generator().manual_seed(seed))
+    for _ in range(steps):
+        if timestep.last():
+            break
+        timestep = env.step(controller.act([timestep.observation], [env.task.instruction])[0])
+    return timestep
+
+
 def record_episode(env, task: str, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS,
-                   cameras: tuple[str, ...] | None = None) -> dict:
+                   cameras: tuple[str, ...] | None = None, policy=None, takeover_step: int = 0) -> dict:
     """One DART-style expert episode of ``task``: execute expert action + noise, record the clean
     action; keep recording ``post_success_steps`` steps after the task first succeeds (or until the
     time limit). The noise goes on the motion dimensions only, never on the grasp: LIBERO-mini's
     end-effector deltas (std ``noise``, actions in [-1, 1]), the ``dmc`` arm's six joint velocities
-    (std ``noise`` times each joint's velocity limit). ``cameras``: the views recorded (default: the suite's)."""
+    (std ``noise`` times each joint's velocity limit). ``cameras``: the views recorded (default: the suite's).
+
+    With ``policy`` (``dmc`` tasks only), a takeover demonstration: the policy acts for the first
+    ``takeover_step`` steps, unrecorded, then the expert resumes from that state (``DmcExpert.resume``)
+    and is recorded for at most the task's own episode length, so the data hold the expert's
+    corrections from the states the policy drives into (as DAgger's do, with the expert's own chunks
+    as labels). Give such an environment an unbounded time limit."""
     import numpy as np
 
     from tsmask_lite.envs import interface, succeeded
-    from tsmask_lite.envs.dmc import DmcEnvironment, DmcExpert
+    from tsmask_lite.envs.dmc import DMC_TASKS, DmcEnvironment, DmcExpert
     from tsmask_lite.envs.experts import ScriptedExpert
 
     if post_success_steps < 0:
         raise ValueError(f"post_success_steps must be >= 0, got {post_success_steps}")
     dmc = isinstance(env, DmcEnvironment)
+    if policy is not None and not dmc:
+        raise ValueError(f"takeover demonstrations need a dmc task (its expert resumes from any state), got {task}")
     stopper = env if dmc else env.task                  # who ends an episode on success
     cameras = interface(task).cameras if cameras is None else cameras
     spec = env.action_spec()
@@ -93,10 +116,16 @@ def record_episode(env, task: str, seed: int, noise: float, post_success_steps: 
     try:
         timestep = env.reset()
         rng = np.random.default_rng(seed)
+        budget = float("inf")
+        if policy is not None:
+            timestep = run_policy(env, timestep, policy, takeover_step, seed)
+            budget = round(DMC_TASKS[task].time_limit / env.control_timestep())
         expert = DmcExpert(env) if dmc else ScriptedExpert(env.task, rng)
+        if policy is not None:
+            expert.resume(env.physics)
         frames = {k: [] for k in (*cameras, "proprio", "actions", "qpos")}
         after_success = 0
-        while not timestep.last() and after_success <= post_success_steps:
+        while not timestep.last() and after_success <= post_success_steps and len(frames["actions"]) < budget:
             action = expert.act(env.physics)
             frames["qpos"].append(env.physics.data.qpos.copy())
             for key in (*cameras, "proprio"):
@@ -114,17 +143,43 @@ def record_episode(env, task: str, seed: int, noise: float, post_success_steps: 
     arrays = {k: np.stack(v) for k, v in frames.items()}
     arrays["proprio"] = arrays["proprio"].astype(np.float32)
     return {**arrays, "cameras": np.array(cameras), "success": np.array(after_success > 0),
-            "instruction": np.array(env.task.instruction), "task": np.array(task), "seed": np.array(seed)}
+            "instruction": np.array(env.task.instruction), "task": np.array(task), "seed": np.array(seed),
+            **({"takeover_step": np.array(takeover_step)} if policy is not None else {})}
+
+
+def takeover_step(seed: int, low: int, high: int) -> int:
+    """The step (in [low, high]) at which the expert takes over the episode at layout ``seed``."""
+    import numpy as np
+
+    return int(np.random.default_rng([seed, 1]).integers(low, high + 1))
+
+
+_POLICIES: dict = {}             # a worker's takeover policy, loaded once
 
 
 def _collect_job(job: tuple) -> str:
-    task, episode, seed, noise, image_size, out, post_success_steps, cameras = job
+    task, episode, seed, noise, image_size, out, post_success_steps, cameras, takeover = job
     from tsmask_lite.envs import make
 
     path = episode_path(Path(out), task, episode)
-    if not path.exists():
+    if path.exists():
+        return str(path)
+    if takeover is None:
         env = make(task, seed=seed, image_size=image_size, cameras=cameras)
         save_npz_atomic(path, record_episode(env, task, seed, noise, post_success_steps, cameras))
+        return str(path)
+    import torch
+
+    from tsmask_lite.envs.dmc import make_dmc
+    from tsmask_lite.pipeline.policy import TSMaskPolicy
+
+    checkpoint, low, high = takeover
+    if checkpoint not in _POLICIES:
+        torch.set_num_threads(1)
+        _POLICIES[checkpoint] = TSMaskPolicy.load(checkpoint)[0]
+    env = make_dmc(task, seed, image_size, cameras=tuple(cameras), time_limit=float("inf"))
+    save_npz_atomic(path, record_episode(env, task, seed, noise, post_success_steps, cameras,
+                                         _POLICIES[checkpoint], takeover_step(seed, low, high)))
     return str(path)
 
 
@@ -167,28 +222,40 @@ def suite_interface(tasks: list[str]) -> SuiteInterface:
 
 def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int | None = None,
             workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS,
-            cameras: list[str] | None = None) -> dict:
+            cameras: list[str] | None = None, takeover: tuple[str, int, int] | None = None,
+            base: Path | None = None) -> dict:
     """Record ``episodes`` demonstrations per task into ``out`` (resuming; the ``*.tmp.npz`` files a
     killed run left are removed first), then write the manifest. ``image_size`` defaults to the
     suite's, ``cameras`` (the views recorded) to the suite's default ones. A rerun must use the folder's settings (seed, noise, image size, post-success steps,
-    cameras); the tasks and episodes an earlier run listed stay in the manifest beside this run's."""
+    cameras); the tasks and episodes an earlier run listed stay in the manifest beside this run's.
+
+    ``takeover`` = (checkpoint, low, high): takeover demonstrations (``record_episode``), the expert
+    taking over from the policy at a step drawn in [low, high] per layout. ``base``: a dataset folder
+    whose episodes are linked into ``out`` first (hard links where the disk allows, else copies) and
+    listed in its manifest, numbered before this run's, so one folder trains on both."""
     import numpy as np
 
-    from tsmask_lite.pipeline.data import SCHEMA_VERSION, load_episode
+    from tsmask_lite.pipeline.data import SCHEMA_VERSION, load_episode, manifest_fingerprint
     from tsmask_lite.tokenizer import ActionNormalizer
 
     suite = suite_interface(tasks)
     image_size = suite.image_size if image_size is None else image_size
     cameras = suite.cameras if cameras is None else suite.check_cameras(cameras)
     out = Path(out)
+    base_manifest = _base_manifest(base, image_size, cameras, suite.action_dim) if base is not None else None
     out.mkdir(parents=True, exist_ok=True)
+    extra = {"takeover": list(takeover) if takeover else None, "base": str(base) if base is not None else None}
     previous = _refuse_other_settings(out, {"seed": seed, "noise": noise, "image_size": image_size,
                                             "post_success_steps": post_success_steps,
-                                            "cameras": list(cameras), "action_dim": suite.action_dim})
+                                            "cameras": list(cameras), "action_dim": suite.action_dim,
+                                            **{k: v for k, v in extra.items() if v is not None}})
     for leftover in out.rglob("*.tmp.npz"):      # half-written episodes of a killed run: never loaded
         leftover.unlink()
-    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps, cameras)
-            for i, t in enumerate(tasks) for k in range(episodes)]
+    if base_manifest:
+        link_episodes(base, out, base_manifest)
+    first = base_manifest["episodes_per_task"] if base_manifest else 0
+    jobs = [(t, k, episode_seed(seed, i, k), noise, image_size, str(out), post_success_steps, cameras, takeover)
+            for i, t in enumerate(tasks) for k in range(first, first + episodes)]
     todo = [j for j in jobs if not episode_path(out, j[0], j[1]).exists()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes")
     if workers > 1:
@@ -202,6 +269,10 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
             bar.update()
     bar.close()
     task_of = {e["file"]: e["task"] for e in previous["episodes"]} if previous else {}    # an earlier run's: kept
+    if base_manifest:
+        task_of.update({e["file"]: e["task"] for e in base_manifest["episodes"]})
+        tasks = base_manifest["tasks"] + [t for t in tasks if t not in base_manifest["tasks"]]
+        episodes += first
     task_of.update({str(episode_path(out, t, k).relative_to(out)): t for t, k, *_ in jobs})
     if previous:
         tasks = previous["tasks"] + [t for t in tasks if t not in previous["tasks"]]
@@ -221,8 +292,44 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
                 "normalizer": ActionNormalizer.fit(np.concatenate(actions), method="quantile").to_dict(),
                 "instructions": sorted(instructions),
                 "command": "python -m tsmask_lite.collect " + " ".join(sys.argv[1:]), "episodes": episodes_meta}
+    if takeover:
+        manifest["takeover"] = {"checkpoint": takeover[0], "steps": list(takeover[1:])}
+    if base_manifest:
+        manifest["base"] = {"path": str(base), "fingerprint": manifest_fingerprint(base_manifest)}
     write_json_atomic(out / "manifest.json", manifest)
     return manifest
+
+
+def _base_manifest(base: Path, image_size: int, cameras: tuple[str, ...], action_dim: int) -> dict:
+    """The manifest of dataset ``base``, checked to match this run's images, cameras and actions."""
+    base = Path(base)
+    try:
+        manifest = json.loads((base / "manifest.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"base dataset {base}: manifest.json is missing or unreadable: {exc}") from exc
+    mine = {"image_size": image_size, "cameras": list(cameras), "action_dim": action_dim}
+    differ = {k: manifest.get(k) for k, v in mine.items() if manifest.get(k) != v}
+    if differ:
+        raise ValueError(f"base dataset {base} has {differ}, this run records {mine}")
+    return manifest
+
+
+def link_episodes(base: Path, out: Path, manifest: dict) -> None:
+    """Hard-link (or copy, across disks) every episode file ``manifest`` lists from ``base`` into ``out``."""
+    import os
+    import shutil
+
+    for entry in manifest["episodes"]:
+        source, target = Path(base) / entry["file"], Path(out) / entry["file"]
+        if target.exists():
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(source, target)
+        except OSError:                       # another disk: copy, then rename (never half a file)
+            partial = target.with_name(target.name + ".partial")
+            shutil.copyfile(source, partial)
+            os.replace(partial, target)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -242,6 +349,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cameras", nargs="+", default=None,
                         help="the views recorded (default: the suite's; dmc also has 'wrist', on the hand)")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--takeover", type=str, default=None, metavar="CHECKPOINT",
+                        help="dmc tasks: takeover demonstrations, this policy acting first, then the expert")
+    parser.add_argument("--takeover-steps", type=int, nargs=2, default=(20, 150), metavar=("LOW", "HIGH"),
+                        help="with --takeover: the expert takes over at a step drawn in [LOW, HIGH]")
+    parser.add_argument("--base", type=Path, default=None,
+                        help="a dataset folder whose episodes are linked into --out and listed with this run's")
     parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
     parser.add_argument("--config", type=Path, default=None,
                         help="recipe JSON (e.g. configs/policy.json): its 'collect' section sets the defaults")
@@ -253,7 +366,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("give --out DIR to collect demonstrations, or --expert-check")
     require_writable(parser, [args.json], [None if args.expert_check else args.out])   # before any episode runs
     configure_rendering()
-    from tsmask_lite.envs import SUITES, list_tasks
+    from tsmask_lite.envs import DMC_SUITE, SUITES, list_tasks
     tasks = args.tasks or [t for s in SUITES for t in list_tasks(s)]        # default: LIBERO-mini
     unknown = [t for t in tasks if t not in list_tasks()]
     if unknown:
@@ -265,10 +378,21 @@ def main(argv: list[str] | None = None) -> None:
         if args.json:
             write_json_atomic(args.json, results)
         return
+    takeover = None
+    if args.takeover is not None:
+        low, high = args.takeover_steps
+        if not 0 <= low <= high:
+            parser.error(f"--takeover-steps needs 0 <= LOW <= HIGH, got {low} {high}")
+        if not Path(args.takeover).is_file():
+            parser.error(f"--takeover checkpoint {args.takeover} does not exist")
+        not_dmc = [t for t in tasks if t not in list_tasks(DMC_SUITE)]
+        if not_dmc:
+            parser.error(f"--takeover needs dmc tasks (their expert resumes from any state), got {not_dmc}")
+        takeover = (args.takeover, low, high)
     start = time.perf_counter()
     try:
         manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size,
-                           args.workers, args.post_success_steps, args.cameras)
+                           args.workers, args.post_success_steps, args.cameras, takeover, args.base)
     except ValueError as exc:
         parser.error(str(exc))
     ok = sum(e["success"] for e in manifest["episodes"])
