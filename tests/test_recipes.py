@@ -90,16 +90,19 @@ def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):
         {k: v for k, v in recipe.flat().items() if k not in short}
 
 
-def test_collect_reads_the_recipe_collect_section(monkeypatch):
+def test_collect_reads_the_recipe_collect_section(monkeypatch, tmp_path):
     import tsmask_lite.pipeline.collect as collect
 
     seen = {}
 
-    def fake_collect(out, tasks, episodes, seed, noise, image_size, workers, post_success_steps, cameras):
+    def fake_collect(out, tasks, episodes, seed, noise, image_size, workers, post_success_steps, cameras,
+                     takeover=None, base=None):
         seen.clear()
         seen.update(out=str(out), episodes_per_task=episodes, seed=seed, noise=noise, image_size=image_size,
                     workers=workers, post_success_steps=post_success_steps,
-                    **({} if cameras is None else {"cameras": cameras}))
+                    **({} if cameras is None else {"cameras": cameras}),
+                    **({} if takeover is None else {"takeover": takeover}),
+                    **({} if base is None else {"base": str(base)}))
         return {"episodes": []}
 
     monkeypatch.setattr(collect, "collect", fake_collect)
@@ -112,6 +115,12 @@ def test_collect_reads_the_recipe_collect_section(monkeypatch):
     collect.main(["--config", str(wrist)])
     assert seen == {k: v for k, v in load_recipe(wrist)["collect"].items() if k != "tasks"}
     assert seen["cameras"] == ["front", "left", "wrist"]
+    takeover = load_recipe(CONFIGS / "dmc_takeover.json")["collect"]
+    policy = tmp_path / "policy.safetensors"          # the recipe's policy is a training run's, not shipped
+    policy.write_bytes(b"")
+    collect.main(["--config", str(CONFIGS / "dmc_takeover.json"), "--takeover", str(policy)])
+    assert seen.pop("takeover") == (str(policy), *takeover["takeover_steps"])
+    assert seen == {k: v for k, v in takeover.items() if k not in ("tasks", "takeover", "takeover_steps")}
 
 
 @pytest.mark.parametrize("variant", TOY_VARIANTS)
