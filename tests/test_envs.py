@@ -403,6 +403,9 @@ def test_takeover_demonstrations_start_where_the_policy_left_the_arm(tmp_path):
     with pytest.raises(ValueError, match="image_size"):
         collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=48,
                 takeover=(checkpoint, 6, 6), base=tmp_path / "d")
+    with pytest.raises(ValueError, match=r"reads \('front', 'left'\) at 32 pixels; this run records \('front', 'wrist'\)"):
+        collect(tmp_path / "t2", ["dmc/reach_site"], episodes=1, seed=500, image_size=32,
+                cameras=["front", "wrist"], takeover=(checkpoint, 6, 6))
     manifest = collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=32,
                        takeover=(checkpoint, 6, 6), base=tmp_path / "d")
     assert [e["file"] for e in manifest["episodes"]] == ["episodes/dmc__reach_site__0000.npz",

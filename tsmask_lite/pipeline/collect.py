@@ -11,6 +11,10 @@ show recoveries from small errors with correct labels. Evaluation episodes end o
 first step with the suction off; recording goes on for ``--post-success-steps`` more steps (the
 expert's release and rise), so a policy sees more than one "release" label per stage.
 
+``--takeover CHECKPOINT [--takeover-steps LOW HIGH] [--base DIR]`` (``dmc`` tasks) records takeover
+demonstrations instead: the policy acts first, unrecorded, then the expert resumes from the state it
+left (``record_episode``); ``--base`` lists an existing dataset's episodes in the new folder too.
+
 ``--expert-check --episodes-per-task N --seed S --json PATH`` runs every task's expert on N layouts
 (seeds S, S+1, ...) without saving anything and writes
 ``{"tasks": {"suite/task": {"success_rate": ..., "episodes": N, "mean_steps": ...}}, ...}``.
@@ -243,6 +247,8 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
     cameras = suite.cameras if cameras is None else suite.check_cameras(cameras)
     out = Path(out)
     base_manifest = _base_manifest(base, image_size, cameras, suite.action_dim) if base is not None else None
+    if takeover is not None:
+        _check_takeover_policy(takeover[0], image_size, cameras)
     out.mkdir(parents=True, exist_ok=True)
     extra = {"takeover": list(takeover) if takeover else None, "base": str(base) if base is not None else None}
     previous = _refuse_other_settings(out, {"seed": seed, "noise": noise, "image_size": image_size,
@@ -312,6 +318,16 @@ def _base_manifest(base: Path, image_size: int, cameras: tuple[str, ...], action
     if differ:
         raise ValueError(f"base dataset {base} has {differ}, this run records {mine}")
     return manifest
+
+
+def _check_takeover_policy(checkpoint: str, image_size: int, cameras: tuple[str, ...]) -> None:
+    """A takeover policy must read views among those recorded, at the recorded size."""
+    from tsmask_lite.pipeline.policy import TSMaskPolicy
+
+    policy = TSMaskPolicy.load(checkpoint)[0]
+    if not set(policy.cameras) <= set(cameras) or policy.image_size != image_size:
+        raise ValueError(f"takeover policy {checkpoint} reads {policy.cameras} at {policy.image_size} pixels; "
+                         f"this run records {tuple(cameras)} at {image_size}")
 
 
 def link_episodes(base: Path, out: Path, manifest: dict) -> None:
