@@ -7,6 +7,7 @@ import torch
 
 from tsmask_lite.decoding import (
     draw_uniform,
+    gumbel_noise,
     remask_counts,
     remask_decode,
     remask_gamma,
@@ -138,11 +139,11 @@ def test_the_comparison_ranking_is_a_stable_sorts():
         assert torch.equal(lowest_k(scores, k), ranks < k)
 
 
-def test_uniform_numbers_drawn_beforehand_give_the_generators_tokens():
+def test_gumbel_noise_made_beforehand_gives_the_generators_tokens():
     predict, _ = random_predict()
     g = torch.Generator().manual_seed(5)
-    uniform = torch.stack([draw_uniform((2, T, D, V), g) for _ in range(6)])
+    gumbel = gumbel_noise(torch.stack([draw_uniform((2, T, D, V), g) for _ in range(6)]))
     a = remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, generator=torch.Generator().manual_seed(5))
-    b = remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, uniform=uniform)
+    b = remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, gumbel=gumbel)
     assert torch.equal(a, b)
-    assert not torch.equal(a, remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, uniform=uniform.flip(0)))
+    assert not torch.equal(a, remask_decode(predict, 2, T, D, 6, mask_id=V, temperature=2.0, gumbel=gumbel.flip(0)))

@@ -89,17 +89,22 @@ def draw_uniform(shape: tuple[int, ...], generator: torch.Generator | None) -> t
     return torch.rand(shape, generator=generator)
 
 
+def gumbel_noise(uniform: torch.Tensor) -> torch.Tensor:
+    """log(-log u) of uniform numbers u: argmax(logits - gumbel_noise(u)) samples softmax(logits)."""
+    return uniform.clamp(1e-12, 1 - 1e-12).log().neg().log()
+
+
 def _choose(logits: torch.Tensor, temperature: float, greedy: bool, generator: torch.Generator | None,
-            uniform: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+            gumbel: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample (Gumbel-max) or take the arg-max of softmax(logits / temperature); return ids and probs.
-    ``uniform`` replaces this iteration's ``draw_uniform`` (drawn before, e.g. outside an exported graph)."""
+    ``gumbel`` replaces this iteration's ``gumbel_noise(draw_uniform(...))`` (computed before, e.g.
+    outside an exported graph)."""
     scaled = logits.float() if temperature == 1 else logits.float() / temperature
     if greedy:
         choice = scaled.argmax(dim=-1)
     else:
-        u = draw_uniform(scaled.shape, generator) if uniform is None else uniform
-        u = u.to(scaled.device).clamp(1e-12, 1 - 1e-12)
-        choice = (scaled - u.log().neg().log()).argmax(dim=-1)          # Gumbel noise log(-log u)
+        noise = gumbel_noise(draw_uniform(scaled.shape, generator).to(scaled.device)) if gumbel is None else gumbel
+        choice = (scaled - noise.to(scaled.device)).argmax(dim=-1)
     confidence = scaled.softmax(dim=-1).gather(-1, choice.unsqueeze(-1)).squeeze(-1)
     return choice, confidence
 
@@ -122,14 +127,14 @@ def _checked(logits: torch.Tensor, mask: torch.Tensor, batch: int, T: int, D: in
 def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], batch: int, T: int, D: int,
                   num_iters: int, mask_id: int = 256, temperature: float = 1.0, greedy: bool = False,
                   rule: str = "remask", generator: torch.Generator | None = None, return_history: bool = False,
-                  device: torch.device | str = "cpu", uniform: torch.Tensor | None = None):
+                  device: torch.device | str = "cpu", gumbel: torch.Tensor | None = None):
     """Decode a (batch, T, D) token grid in ``num_iters`` parallel passes of ``predict(tokens, mask)``.
 
     ``predict`` gets the current grid (``mask_id`` at masked positions) and the bool mask and returns
     logits (batch, T, D, V); it is not called again for a grid that an iteration left unchanged.
     Returns the int64 tokens; with ``return_history=True`` returns ``(tokens, history)``, one
-    ``DecodeStep`` per iteration. ``uniform`` (num_iters, batch, T, D, V), when sampling, holds the
-    numbers each iteration would draw from ``generator`` (``draw_uniform``), drawn beforehand.
+    ``DecodeStep`` per iteration. ``gumbel`` (num_iters, batch, T, D, V), when sampling, holds the
+    noise each iteration would draw from ``generator`` (``gumbel_noise(draw_uniform(...))``), made beforehand.
     """
     if temperature <= 0 or not math.isfinite(temperature):
         raise ValueError(f"temperature must be a positive number, got {temperature}")
@@ -140,7 +145,7 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     for i, (still_masked, new_grid) in enumerate(zip(counts, _new_grid(T * D, counts))):
         if new_grid:                  # an iteration that kept nothing left the grid, so its logits, as they were
             logits = _checked(predict(tokens, mask), mask, batch, T, D, mask_id)
-        choice, confidence = _choose(logits, temperature, greedy, generator, None if uniform is None else uniform[i])
+        choice, confidence = _choose(logits, temperature, greedy, generator, None if gumbel is None else gumbel[i])
         filled = mask
         tokens = torch.where(filled, choice, tokens)
         confidence = torch.where(filled, confidence, torch.zeros_like(confidence))

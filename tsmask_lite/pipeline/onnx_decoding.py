@@ -8,7 +8,9 @@ values once, then the ReMask iterations (``decoding.remask_decode``: the expert 
 confidences, re-masking), unrolled, since their counts are fixed by I. One ``run`` call per chunk.
 
 Sampling draws its uniform numbers in torch, before the graph runs, with the same calls in the same
-order as the eager path (``decoding.draw_uniform``), and passes them in; so greedy and sampled
+order as the eager path (``decoding.draw_uniform``), turns them into Gumbel noise there with the eager
+path's operations (``decoding.gumbel_noise``, one call for all iterations instead of four graph nodes
+each), and passes the noise in; so greedy and sampled
 decoding give the eager path's tokens whenever float rounding does not split a tie (the graph's
 logits differ from eager ones by about 1e-6). The graph also returns whether every pass's logits
 were finite, the check the eager path makes between passes. Optional: needs ``pip install -e
@@ -30,14 +32,14 @@ from torch import nn
 from torch.nn import functional as F
 
 from tsmask_lite.bridge import RotaryEmbedding
-from tsmask_lite.decoding import draw_uniform, remask_counts, remask_decode
+from tsmask_lite.decoding import draw_uniform, gumbel_noise, remask_counts, remask_decode
 from tsmask_lite.model import TSMaskModel
 from tsmask_lite.utils.runtime import layers_op_by_op
 from tsmask_lite.vlm import LiteVLM
 
 
 class _DecodeGraph(nn.Module):
-    """Observation tensors in a fixed order (then, when sampling, the iterations' uniform numbers)
+    """Observation tensors in a fixed order (then, when sampling, the iterations' Gumbel noise)
     -> the token grids and whether every expert pass's logits were finite."""
 
     def __init__(self, model: TSMaskModel, keys: list[str], num_iters: int, temperature: float, greedy: bool,
@@ -48,7 +50,7 @@ class _DecodeGraph(nn.Module):
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         batch = dict(zip(self.keys, inputs))
-        uniform = None if self.greedy else inputs[len(self.keys)]
+        gumbel = None if self.greedy else inputs[len(self.keys)]
         condition = self.model.expert.condition(self.model.backbone(batch))
         finite = []
 
@@ -60,7 +62,7 @@ class _DecodeGraph(nn.Module):
         cfg = self.model.expert.config
         tokens = remask_decode(predict, batch["instruction_ids"].shape[0], cfg.T, cfg.D, self.num_iters,
                                mask_id=self.model.mask_id, temperature=self.temperature, greedy=self.greedy,
-                               rule=self.rule, uniform=uniform)
+                               rule=self.rule, gumbel=gumbel)
         return tokens, torch.stack(finite).all()
 
 
@@ -167,7 +169,7 @@ class OnnxReMask:
             if not greedy:
                 cfg = self.model.expert.config
                 example += (torch.rand(num_iters, batch, cfg.T, cfg.D, cfg.num_bins),)
-                names.append("uniform")
+                names.append("gumbel")
             graph = _export(_DecodeGraph(self.model, self.keys, num_iters, temperature, greedy, rule), example, names)
             self.sessions[key] = onnxruntime.InferenceSession(graph, self.options, providers=["CPUExecutionProvider"])
         return self.sessions[key]
@@ -191,7 +193,7 @@ class OnnxReMask:
         if not greedy:            # what each iteration of the eager path draws, in its order
             uniform = torch.stack([draw_uniform((size, cfg.T, cfg.D, cfg.num_bins), generator)
                                    for _ in range(num_iters)])
-            feed["uniform"] = _padded(uniform, padded, dim=1).numpy()
+            feed["gumbel"] = _padded(gumbel_noise(uniform), padded, dim=1).numpy()
         tokens, finite = self._session(padded, num_iters, float(temperature), greedy, rule).run(None, feed)
         if not finite:
             raise ValueError("the model returned NaN or inf logits (ONNX Runtime)")
