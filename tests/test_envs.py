@@ -376,6 +376,15 @@ def test_dmc_expert_resumes_a_held_brick_and_otherwise_starts_the_approach():
     fresh = DmcExpert(env)
     fresh.resume(env.physics)
     assert fresh.phase == "above"                        # nothing in the hand at the start
+    while expert.phase != "close":
+        env.step(expert.act(env.physics))
+    missed = {mode: DmcExpert(env) for mode in ("approach", "direct")}   # at the brick, fingers half closed
+    for mode, other in missed.items():
+        other.resume(env.physics, mode)
+    assert missed["approach"].phase == "above" and missed["direct"].phase == "down"
+    assert missed["direct"]._turn_error(env.physics) < DmcExpert.AIM_TOLERANCE   # turned to the brick already
+    with pytest.raises(ValueError, match="near_miss"):
+        fresh.resume(env.physics, "straight")
     while expert.phase != "lift":
         env.step(expert.act(env.physics))
     for _ in range(10):                                  # the brick off the table, in the closed hand
@@ -402,12 +411,12 @@ def test_takeover_demonstrations_start_where_the_policy_left_the_arm(tmp_path):
     checkpoint = str(tmp_path / "run" / "policy.safetensors")
     with pytest.raises(ValueError, match="image_size"):
         collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=48,
-                takeover=(checkpoint, 6, 6), base=tmp_path / "d")
+                takeover=(checkpoint, 6, 6, "approach"), base=tmp_path / "d")
     with pytest.raises(ValueError, match=r"reads \('front', 'left'\) at 32 pixels; this run records \('front', 'wrist'\)"):
         collect(tmp_path / "t2", ["dmc/reach_site"], episodes=1, seed=500, image_size=32,
-                cameras=["front", "wrist"], takeover=(checkpoint, 6, 6))
+                cameras=["front", "wrist"], takeover=(checkpoint, 6, 6, "approach"))
     manifest = collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=32,
-                       takeover=(checkpoint, 6, 6), base=tmp_path / "d")
+                       takeover=(checkpoint, 6, 6, "approach"), base=tmp_path / "d")
     assert [e["file"] for e in manifest["episodes"]] == ["episodes/dmc__reach_site__0000.npz",
                                                          "episodes/dmc__reach_site__0001.npz"]
     assert manifest["base"]["fingerprint"] == manifest_fingerprint(base) and manifest["takeover"]["steps"] == [6, 6]
@@ -428,5 +437,5 @@ def test_takeover_demonstrations_start_where_the_policy_left_the_arm(tmp_path):
     assert len(DemonstrationDataset(tmp_path / "t", T=4).episodes) == 1 + bool(episode["success"])
     with pytest.raises(ValueError, match="takeover"):           # resumed with another policy or steps
         collect(tmp_path / "t", ["dmc/reach_site"], episodes=1, seed=500, image_size=32,
-                takeover=(checkpoint, 2, 9), base=tmp_path / "d")
+                takeover=(checkpoint, 2, 9, "approach"), base=tmp_path / "d")
     assert json.loads((tmp_path / "t" / "manifest.json").read_text())["episodes"] == manifest["episodes"]

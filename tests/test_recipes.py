@@ -119,8 +119,9 @@ def test_collect_reads_the_recipe_collect_section(monkeypatch, tmp_path):
     policy = tmp_path / "policy.safetensors"          # the recipe's policy is a training run's, not shipped
     policy.write_bytes(b"")
     collect.main(["--config", str(CONFIGS / "dmc_takeover.json"), "--takeover", str(policy)])
-    assert seen.pop("takeover") == (str(policy), *takeover["takeover_steps"])
-    assert seen == {k: v for k, v in takeover.items() if k not in ("tasks", "takeover", "takeover_steps")}
+    assert seen.pop("takeover") == (str(policy), *takeover["takeover_steps"], takeover["takeover_near_miss"])
+    assert seen == {k: v for k, v in takeover.items()
+                    if k not in ("tasks", "takeover", "takeover_steps", "takeover_near_miss")}
 
 
 @pytest.mark.parametrize("variant", TOY_VARIANTS)

@@ -272,18 +272,29 @@ class DmcExpert:
         return velocity / max(1.0, float(np.max(velocity / np.where(velocity > 0, self.high[:6], self.low[:6]))))
 
     HELD_M, HELD_CLOSURE = 0.03, 1.0   # a brick within this of the pinch site, fingers closed past this (rad): held
+    NEAR_SIDE, NEAR_ABOVE = 0.06, 0.05  # a pinch site this close sideways and at most this high above the brick: near
 
-    def resume(self, physics) -> None:
+    def resume(self, physics, near_miss: str = "approach") -> None:
         """Pick the phase from the state, for an expert that takes over an episode another controller
-        started: a brick in the closed hand is lifted (lift plan) or carried (place plan), anything else
-        starts from the approach."""
+        started: a brick in the closed hand is lifted (lift plan) or carried (place plan). A hand near
+        the brick without it (a missed grasp) starts the approach again from 10 cm above the brick
+        (``near_miss="approach"``) or, with ``near_miss="direct"``, turns and goes straight to the grasp
+        pose from where it is (the phase ``down``); anything else starts from the approach."""
+        if near_miss not in ("approach", "direct"):
+            raise ValueError(f"near_miss must be 'approach' or 'direct', got {near_miss!r}")
         if self.plan == "reach":
             return
         tcp = physics.bind(self.task.hand.tool_center_point).xpos
+        brick = self._prop(physics)[0]
         closure = float(np.mean(physics.bind(self.task.hand.joints).qpos))
-        if np.linalg.norm(self._prop(physics)[0] - tcp) < self.HELD_M and closure > self.HELD_CLOSURE:
+        if np.linalg.norm(brick - tcp) < self.HELD_M and closure > self.HELD_CLOSURE:
             self._go("lift" if self.plan == "lift" else "carry")
             self.anchor = tcp.copy()
+        elif (near_miss == "direct" and np.linalg.norm((tcp - brick)[:2]) < self.NEAR_SIDE
+              and tcp[2] - brick[2] < self.NEAR_ABOVE):
+            self._aim(physics)
+            self.aim_pending = False
+            self._go("down")
 
     def _go(self, phase: str) -> None:
         self.phase, self.since = phase, self.steps

@@ -87,7 +87,8 @@ def run_policy(env, timestep, policy, steps: int, seed: int):
 
 
 def record_episode(env, task: str, seed: int, noise: float, post_success_steps: int = POST_SUCCESS_STEPS,
-                   cameras: tuple[str, ...] | None = None, policy=None, takeover_step: int = 0) -> dict:
+                   cameras: tuple[str, ...] | None = None, policy=None, takeover_step: int = 0,
+                   near_miss: str = "approach") -> dict:
     """One DART-style expert episode of ``task``: execute expert action + noise, record the clean
     action; keep recording ``post_success_steps`` steps after the task first succeeds (or until the
     time limit). The noise goes on the motion dimensions only, never on the grasp: LIBERO-mini's
@@ -95,7 +96,8 @@ def record_episode(env, task: str, seed: int, noise: float, post_success_steps: 
     (std ``noise`` times each joint's velocity limit). ``cameras``: the views recorded (default: the suite's).
 
     With ``policy`` (``dmc`` tasks only), a takeover demonstration: the policy acts for the first
-    ``takeover_step`` steps, unrecorded, then the expert resumes from that state (``DmcExpert.resume``)
+    ``takeover_step`` steps, unrecorded, then the expert resumes from that state (``DmcExpert.resume``,
+    with ``near_miss``)
     and is recorded for at most the task's own episode length, so the data hold the expert's
     corrections from the states the policy drives into (as DAgger's do, with the expert's own chunks
     as labels). Give such an environment an unbounded time limit."""
@@ -126,7 +128,7 @@ def record_episode(env, task: str, seed: int, noise: float, post_success_steps: 
             budget = round(DMC_TASKS[task].time_limit / env.control_timestep())
         expert = DmcExpert(env) if dmc else ScriptedExpert(env.task, rng)
         if policy is not None:
-            expert.resume(env.physics)
+            expert.resume(env.physics, near_miss)
         frames = {k: [] for k in (*cameras, "proprio", "actions", "qpos")}
         after_success = 0
         while not timestep.last() and after_success <= post_success_steps and len(frames["actions"]) < budget:
@@ -177,13 +179,13 @@ def _collect_job(job: tuple) -> str:
     from tsmask_lite.envs.dmc import make_dmc
     from tsmask_lite.pipeline.policy import TSMaskPolicy
 
-    checkpoint, low, high = takeover
+    checkpoint, low, high, near_miss = takeover
     if checkpoint not in _POLICIES:
         torch.set_num_threads(1)
         _POLICIES[checkpoint] = TSMaskPolicy.load(checkpoint)[0]
     env = make_dmc(task, seed, image_size, cameras=tuple(cameras), time_limit=float("inf"))
     save_npz_atomic(path, record_episode(env, task, seed, noise, post_success_steps, cameras,
-                                         _POLICIES[checkpoint], takeover_step(seed, low, high)))
+                                         _POLICIES[checkpoint], takeover_step(seed, low, high), near_miss))
     return str(path)
 
 
@@ -226,15 +228,16 @@ def suite_interface(tasks: list[str]) -> SuiteInterface:
 
 def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float = 0.3, image_size: int | None = None,
             workers: int = 1, post_success_steps: int = POST_SUCCESS_STEPS,
-            cameras: list[str] | None = None, takeover: tuple[str, int, int] | None = None,
+            cameras: list[str] | None = None, takeover: tuple[str, int, int, str] | None = None,
             base: Path | None = None) -> dict:
     """Record ``episodes`` demonstrations per task into ``out`` (resuming; the ``*.tmp.npz`` files a
     killed run left are removed first), then write the manifest. ``image_size`` defaults to the
     suite's, ``cameras`` (the views recorded) to the suite's default ones. A rerun must use the folder's settings (seed, noise, image size, post-success steps,
     cameras); the tasks and episodes an earlier run listed stay in the manifest beside this run's.
 
-    ``takeover`` = (checkpoint, low, high): takeover demonstrations (``record_episode``), the expert
-    taking over from the policy at a step drawn in [low, high] per layout. ``base``: a dataset folder
+    ``takeover`` = (checkpoint, low, high, near_miss): takeover demonstrations (``record_episode``), the
+    expert taking over from the policy at a step drawn in [low, high] per layout, a missed grasp
+    handled as ``near_miss`` says (``DmcExpert.resume``). ``base``: a dataset folder
     whose episodes are linked into ``out`` first (hard links where the disk allows, else copies) and
     listed in its manifest, numbered before this run's, so one folder trains on both."""
     import numpy as np
@@ -250,7 +253,8 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
     if takeover is not None:
         _check_takeover_policy(takeover[0], image_size, cameras)
     out.mkdir(parents=True, exist_ok=True)
-    extra = {"takeover": list(takeover) if takeover else None, "base": str(base) if base is not None else None}
+    extra = {"takeover": list(takeover[:3]) if takeover else None, "takeover_near_miss": takeover[3] if takeover else None,
+             "base": str(base) if base is not None else None}
     previous = _refuse_other_settings(out, {"seed": seed, "noise": noise, "image_size": image_size,
                                             "post_success_steps": post_success_steps,
                                             "cameras": list(cameras), "action_dim": suite.action_dim,
@@ -299,7 +303,7 @@ def collect(out: Path, tasks: list[str], episodes: int, seed: int, noise: float 
                 "instructions": sorted(instructions),
                 "command": "python -m tsmask_lite.collect " + " ".join(sys.argv[1:]), "episodes": episodes_meta}
     if takeover:
-        manifest["takeover"] = {"checkpoint": takeover[0], "steps": list(takeover[1:])}
+        manifest["takeover"] = {"checkpoint": takeover[0], "steps": list(takeover[1:3]), "near_miss": takeover[3]}
     if base_manifest:
         manifest["base"] = {"path": str(base), "fingerprint": manifest_fingerprint(base_manifest)}
     write_json_atomic(out / "manifest.json", manifest)
@@ -369,6 +373,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="dmc tasks: takeover demonstrations, this policy acting first, then the expert")
     parser.add_argument("--takeover-steps", type=int, nargs=2, default=(20, 150), metavar=("LOW", "HIGH"),
                         help="with --takeover: the expert takes over at a step drawn in [LOW, HIGH]")
+    parser.add_argument("--takeover-near-miss", choices=("approach", "direct"), default="approach",
+                        help="with --takeover: from a missed grasp the expert approaches again from above, "
+                             "or goes straight to the grasp pose")
     parser.add_argument("--base", type=Path, default=None,
                         help="a dataset folder whose episodes are linked into --out and listed with this run's")
     parser.add_argument("--json", type=Path, default=None, help="with --expert-check: write the results here")
@@ -404,7 +411,7 @@ def main(argv: list[str] | None = None) -> None:
         not_dmc = [t for t in tasks if t not in list_tasks(DMC_SUITE)]
         if not_dmc:
             parser.error(f"--takeover needs dmc tasks (their expert resumes from any state), got {not_dmc}")
-        takeover = (args.takeover, low, high)
+        takeover = (args.takeover, low, high, args.takeover_near_miss)
     start = time.perf_counter()
     try:
         manifest = collect(args.out, tasks, args.episodes_per_task, args.seed, args.noise, args.image_size,
