@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 
 from tqdm.auto import tqdm
 
-from tsmask_lite.utils.atomic import require_writable, save_npz_atomic, write_json_atomic
+from tsmask_lite.utils.atomic import atomic_path, require_writable, save_npz_atomic, write_json_atomic
 from tsmask_lite.utils.recipe import parse_with_recipe
 from tsmask_lite.utils.runtime import configure_rendering
 
@@ -346,10 +346,9 @@ def link_episodes(base: Path, out: Path, manifest: dict) -> None:
         target.parent.mkdir(parents=True, exist_ok=True)
         try:
             os.link(source, target)
-        except OSError:                       # another disk: copy, then rename (never half a file)
-            partial = target.with_name(target.name + ".partial")
-            shutil.copyfile(source, partial)
-            os.replace(partial, target)
+        except OSError:                       # another disk: a copy, written atomically
+            with atomic_path(target) as partial:
+                shutil.copyfile(source, partial)
 
 
 def main(argv: list[str] | None = None) -> None:
