@@ -234,14 +234,10 @@ assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 # demonstrations per task and evaluated on the same layouts (commands: RESULTS.md).
 #
 # **What it shows.** Neither policy reaches the expert: reach is solved two times in three, lift and place
-# far less; regression leads on lift, the reverse of LIBERO-mini's order. What mattered (RESULTS.md): with the
-# joint velocities in `proprio`, both policies repeated their last command (a velocity is nearly the previous
-# action); the expert's nearer wrist turn (Step 3) doubled regression's lift; a camera on the hand
+# far less; regression leads on lift, unlike on LIBERO-mini. What mattered (RESULTS.md): with the
+# joint velocities in `proprio`, both policies repeated their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; a camera on the hand
 # (`make(name, cameras=["front", "left", "wrist"])`) lifts reach to 94%, while on place the hand often
-# never reaches the brick. Training three times as long (15,000 steps) raised regression's place in both of
-# two retrains, and its lift to 74% in one and 50% in the other: two retrains of one recipe can differ by 20
-# points of lift here, so a recipe is compared over several training seeds, not one run. Not transferring is
-# a result too.
+# never reaches the brick. Training 3x longer: lift 74% in one retrain, 50% in another; compare over seeds.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
