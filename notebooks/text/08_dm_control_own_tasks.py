@@ -237,7 +237,7 @@ assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 # far less; regression leads on lift, unlike on LIBERO-mini. What mattered (RESULTS.md): with the
 # joint velocities in `proprio`, both policies repeated their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; a camera on the hand
 # (`make(name, cameras=["front", "left", "wrist"])`) lifts reach to 94%, while on place the hand often
-# never reaches the brick. Training 3x longer: lift 74% in one retrain, 50% in another; compare over seeds.
+# never reaches the brick. Training 3x longer: lift 74, 50 and 70% over three retrains; compare over seeds.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
