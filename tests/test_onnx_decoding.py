@@ -1,5 +1,7 @@
 """ReMask through ONNX Runtime gives the eager path's tokens (greedy and sampled), and the policy runs on it."""
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -31,6 +33,26 @@ def test_onnx_decoding_gives_the_eager_tokens(batch):
             fast = onnx.decode(obs, 4, temperature, greedy, generator=torch.Generator().manual_seed(7))
             assert torch.equal(eager, fast), (greedy, temperature)
     assert {key[0] for key in onnx.sessions} == {1 if batch == 1 else 4}   # batches padded to a power of two
+
+
+def test_onnx_decoding_breaks_confidence_ties_as_the_eager_path():
+    """Every logit equal: every confidence ties, so which tokens are re-masked rests on the tie rule alone
+    (the eager path's stable rank, the graph's TopK)."""
+    model, words = tiny_model()
+    model.eval()
+    with torch.no_grad():
+        model.expert.head[-1].weight.zero_()
+        model.expert.head[-1].bias.zero_()
+    obs = uint8_batch(words, 2)
+    onnx = OnnxReMask(model, threads=1)
+    with torch.inference_mode():
+        for greedy in (True, False):
+            eager, history = model.decode(obs, num_iters=4, greedy=greedy, return_history=True,
+                                          generator=torch.Generator().manual_seed(3))
+            fast = onnx.decode(obs, 4, 1.0, greedy, generator=torch.Generator().manual_seed(3))
+            assert torch.equal(eager, fast), greedy
+    masked = history[1].mask.flatten(1)           # 9 of 12 re-masked at I = 4: ties go to the earliest entries
+    assert masked[:, :9].all() and not masked[:, 9:].any()
 
 
 def test_the_shipped_policy_predicts_the_same_actions_on_onnx_runtime():
@@ -72,6 +94,26 @@ def test_onnx_decoding_reports_non_finite_logits():
         OnnxReMask(model).decode(uint8_batch(words, 1), 2, greedy=True)
 
 
+@pytest.mark.parametrize("aq_summary", [False, True])
+def test_the_exported_expert_pass_is_the_experts_function(aq_summary):
+    from tsmask_lite.action_expert import ActionExpert
+    from tsmask_lite.pipeline.onnx_decoding import _ExportedExpert, attention_bias
+
+    model, words = tiny_model()
+    if aq_summary:                                 # the shipped recipes' AQ summary (2 queries + proprio)
+        model.expert = ActionExpert(replace(model.expert.config, aq_summary=True, num_aq=3))
+    model.eval()
+    cfg = model.expert.config
+    with torch.no_grad():
+        condition = model.expert.condition(model.backbone(tiny_batch(words, 3)))
+        assert condition[0].key_padding is not None and (condition[0].aq_summary is not None) == aq_summary
+        tokens = torch.randint(0, cfg.num_bins + 1, (3, cfg.T, cfg.D), generator=torch.Generator().manual_seed(0))
+        exported = _ExportedExpert(model.expert)
+        logits = exported(tokens, condition, [attention_bias(c, cfg.T * cfg.D) for c in condition],
+                          exported.offsets(condition))
+        assert torch.allclose(logits, model.expert(tokens, condition), atol=1e-5, rtol=0)
+
+
 def test_the_exported_graph_rotates_without_einsum_and_torch_keeps_its_form():
     onnx = pytest.importorskip("onnx")
     from tsmask_lite.bridge import RotaryEmbedding
@@ -83,4 +125,5 @@ def test_the_exported_graph_rotates_without_einsum_and_torch_keeps_its_form():
     graph = _export(_DecodeGraph(model, list(example), 2, 1.0, True, "remask"), tuple(example.values()), list(example))
     ops = {node.op_type for node in onnx.load_from_string(graph).graph.node}
     assert "Einsum" not in ops and "MatMul" in ops
+    assert {"MultiHeadAttention", "TopK"} <= ops                  # the expert's attention, the re-masking's ranking
     assert not any(m.swap_form for m in model.modules() if isinstance(m, RotaryEmbedding))   # eager unchanged

@@ -148,11 +148,11 @@ def remask_decode(predict: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         choice, confidence = _choose(logits, temperature, greedy, generator, None if gumbel is None else gumbel[i])
         filled = mask
         tokens = torch.where(filled, choice, tokens)
-        confidence = torch.where(filled, confidence, torch.zeros_like(confidence))
         # re-mask the `still_masked` lowest-confidence tokens of Omega_i; kept tokens never come back
         ranked = torch.where(filled, confidence, torch.full_like(confidence, float("inf"))).flatten(1)
         mask = lowest_k(ranked, still_masked).view(batch, T, D) & filled
         tokens = torch.where(mask, torch.full_like(tokens, mask_id), tokens)
         if return_history:
+            confidence = torch.where(filled, confidence, torch.zeros_like(confidence))
             history.append(DecodeStep(filled.clone(), mask.clone(), tokens.clone(), confidence, logits.argmax(dim=-1)))
     return (tokens, history) if return_history else tokens
