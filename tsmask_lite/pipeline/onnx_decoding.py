@@ -36,7 +36,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from tsmask_lite import decoding
+import tsmask_lite.decoding as decoding
 from tsmask_lite.action_expert import ActionExpert
 from tsmask_lite.bridge import BridgeBlock, ConditionKV, RotaryEmbedding
 from tsmask_lite.decoding import draw_uniform, gumbel_noise, remask_counts, remask_decode
