@@ -34,7 +34,7 @@ dependencies:
       - websockets>=13
       - ruff>=0.17.5,<0.18
       - transformers>=4.40
-      - onnxruntime>=1.17
+      - onnxruntime>=1.31
       - onnx>=1.15
       - sphinx>=7.2
       - myst-nb>=1.1

@@ -23,6 +23,9 @@ def uint8_batch(words, batch):
 def test_onnx_decoding_gives_the_eager_tokens(batch):
     model, words = tiny_model()
     model.eval()
+    with torch.no_grad():
+        for block in model.expert.blocks:          # an open gate, so the task keys count (they start at tanh(0) = 0)
+            block.attn.gate.fill_(0.7)
     obs = uint8_batch(words, batch)
     assert obs["instruction_padding"].any()                       # padded instructions: the mask matters
     onnx = OnnxReMask(model, threads=1)
@@ -45,13 +48,11 @@ def test_onnx_decoding_breaks_confidence_ties_as_the_eager_path():
         model.expert.head[-1].bias.zero_()
     obs = uint8_batch(words, 2)
     onnx = OnnxReMask(model, threads=1)
-    with torch.inference_mode():
-        for greedy in (True, False):
-            eager, history = model.decode(obs, num_iters=4, greedy=greedy, return_history=True,
-                                          generator=torch.Generator().manual_seed(3))
-            fast = onnx.decode(obs, 4, 1.0, greedy, generator=torch.Generator().manual_seed(3))
-            assert torch.equal(eager, fast), greedy
-    masked = history[1].mask.flatten(1)           # 9 of 12 re-masked at I = 4: ties go to the earliest entries
+    with torch.inference_mode():               # sampled: greedy would choose token 0 everywhere, whatever is re-masked
+        eager, history = model.decode(obs, num_iters=4, return_history=True, generator=torch.Generator().manual_seed(3))
+        fast = onnx.decode(obs, 4, 1.0, False, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(eager, fast)
+    masked = history[1].mask.flatten(1)           # the eager rule: 9 of 12 re-masked at I = 4, the earliest entries
     assert masked[:, :9].all() and not masked[:, 9:].any()
 
 
@@ -105,6 +106,8 @@ def test_the_exported_expert_pass_is_the_experts_function(aq_summary):
     model.eval()
     cfg = model.expert.config
     with torch.no_grad():
+        for block in model.expert.blocks:          # an open gate, so the task keys count (they start at tanh(0) = 0)
+            block.attn.gate.fill_(0.7)
         condition = model.expert.condition(model.backbone(tiny_batch(words, 3)))
         assert condition[0].key_padding is not None and (condition[0].aq_summary is not None) == aq_summary
         tokens = torch.randint(0, cfg.num_bins + 1, (3, cfg.T, cfg.D), generator=torch.Generator().manual_seed(0))

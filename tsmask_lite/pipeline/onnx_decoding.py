@@ -7,10 +7,11 @@ graph with fused kernels and no Python per operation. ``OnnxReMask`` exports the
 values once, then the ReMask iterations (``decoding.remask_decode``: the expert passes, sampling,
 confidences, re-masking), unrolled, since their counts are fixed by I. One ``run`` call per chunk.
 ONNX Runtime's time then goes per graph node (a few microseconds each here), so the expert passes are
-exported in a form with fewer nodes (``_ExportedExpert``: one projection for q, k, v and RoPE's swapped
-halves, one ``MultiHeadAttention`` node per block, the tokens as rows, the position embeddings added
-once per chunk) and the re-masking ranks with ``TopK`` (``_lowest_k_by_topk``): 890 nodes after ONNX
-Runtime's fusions on the shipped policy, where exporting the eager modules as they are gives 1,529.
+exported in a form with fewer nodes (``_ExportedExpert``: one projection for q, k, v and q, k with
+RoPE's feature pairs swapped, one ``MultiHeadAttention`` node per block, the tokens as rows, the
+position embeddings added once per chunk) and the re-masking ranks with ``TopK``
+(``_lowest_k_by_topk``): 890 nodes after ONNX Runtime's fusions on the shipped policy, where
+exporting the eager modules as they are gives 1,529.
 
 Sampling draws its uniform numbers in torch, before the graph runs, with the same calls in the same
 order as the eager path (``decoding.draw_uniform``), turns them into Gumbel noise there with the eager
