@@ -61,8 +61,7 @@ class _ExportedAttention(torch.autograd.Function):
             return x.view(b, n, num_heads, w // num_heads).transpose(1, 2)
 
         keys, values = torch.cat([past_keys, heads(k)], dim=2), torch.cat([past_values, heads(v)], dim=2)
-        logits = heads(q) @ keys.transpose(-1, -2) * scale + bias
-        return (logits.softmax(dim=-1) @ values).transpose(1, 2).reshape(b, n, w)
+        return _attention_products(heads(q), keys, values, attn_mask=bias, scale=scale).transpose(1, 2).reshape(b, n, w)
 
     @staticmethod
     def symbolic(g, q, k, v, bias, past_keys, past_values, num_heads: int, scale: float):
