@@ -62,12 +62,13 @@ def test_the_shipped_policy_header_is_configs_policy_json():
 
 
 def test_the_shipped_dmc_policy_header_is_configs_dmc_policy_json():
-    """The dmc checkpoint was trained by its recipe (on one thread, beside the regression baseline)."""
+    """The dmc checkpoint was trained by its recipe (the wrist-view recipe at 15,000 steps)."""
     recipe = train_config_from_file(CONFIGS / "dmc_policy.json")
     _, meta = load_checkpoint(Path("data/checkpoints/dmc/policy.safetensors"))
     trained_with = TrainConfig.from_dict(meta["training"]["config"])
     assert trained_with.override(out=recipe.out, threads=recipe.threads) == recipe
     assert meta["decoding"] == dataclasses.asdict(recipe.decoding)
+    assert (recipe.optim.steps, meta["vlm"]["cameras"]) == (15000, ["front", "left", "wrist"])
 
 
 def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):

@@ -23,7 +23,7 @@
 #
 # **You will learn**
 # 1. the three `dmc` tasks, their rewards, and how success is defined from a reward;
-# 2. what changes for a real arm: 9-D joint-velocity actions, two cameras (dm_control's front view and its side view), a three-finger grasp;
+# 2. what changes for a real arm: 9-D joint-velocity actions, more views (dm_control's front and side views, one on the hand), a three-finger grasp;
 # 3. how a scripted expert solves them from privileged state (inverse kinematics, velocity tracking);
 # 4. how the policy trained on its demonstrations does, with intervals and episode returns;
 # 5. how to watch a rollout, as a video and in 3D.
@@ -69,14 +69,15 @@ TASKS = list_tasks("dmc")
 print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 
 # %% [markdown]
-# ## Step 1 · Three tasks, two cameras, a real arm
+# ## Step 1 · Three tasks, three cameras, a real arm
 #
 # `dmc/reach_site`: bring the hand to a red target sphere. `dmc/lift_brick`: lift a Duplo brick. `dmc/place_brick`:
 # put the brick on the one standing on a pedestal. Each is dm_control's own `*_vision` task, built by its own
 # constructor: the arena, the arm, the props, the `front_close` camera and the reward are dm_control's, and the
 # reward is passed through unchanged. The course adds dm_control's own `left_close` camera: from the front alone,
 # reach's floating target looks the same nearer and higher as farther and lower; from the side, depth is the
-# image's horizontal axis. Rendering skips shadows, reflections and multisampling: faster on a CPU, and the
+# image's horizontal axis. On request, a third camera rides on the hand (`wrist`): it shows where the brick lies
+# relative to the fingers, what a grasp must correct. Rendering skips shadows, reflections and multisampling: faster on a CPU, and the
 # reward reads the state, not the image. The course adds an
 # instruction per task, a `proprio` vector, and a success test (Step 2).
 #
@@ -84,11 +85,12 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 # which collection, training and evaluation read.
 
 # %%
-fig, axes = plt.subplots(2, 3, figsize=(10, 6.6))
+VIEWS = (*interface(TASKS[0]).cameras, "wrist")                    # the suite's two, and the hand's
+fig, axes = plt.subplots(3, 3, figsize=(10, 9.6))
 for column, name in enumerate(TASKS):
-    env = make(name, seed=1, image_size=80)
+    env = make(name, seed=1, image_size=80, cameras=list(VIEWS))
     first = env.reset().observation
-    for row, view in enumerate(interface(name).cameras):
+    for row, view in enumerate(VIEWS):
         axes[row, column].imshow(first[view])
         axes[row, column].set_title(f"{name}, {view}" + (f"\n\"{env.task.instruction}\"" if row == 0 else ""),
                                     fontsize=8)
@@ -103,7 +105,7 @@ assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front", "left")
 # %% [markdown]
 # The action is dm_control's: six arm joint velocities (rad/s, at most 0.63 or 0.84) and three finger
 # velocities (closing at +5), every 0.04 s, for 10 s (250 steps). There is no end-effector command: to move the
-# hand 1 cm to the left, every joint of the arm moves. The policy uses both cameras at 80 x 80, rendered,
+# hand 1 cm to the left, every joint of the arm moves. The policy uses the three cameras at 80 x 80, rendered,
 # not resized: the lite VLM's encoder needs a side that is a multiple of 16 (three stride-2 convolutions, then a
 # 2 x 2 grid of cells), and 84 is not.
 #
@@ -176,9 +178,7 @@ assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in c
 # %% [markdown]
 # Placing is the hard one. With the hand open, a fingertip landed on the pedestal beside the brick on a quarter
 # of the layouts; so the fingers stay half closed until the grasp, and the hand travels to the brick above the
-# pedestal's height. The failures left include bricks lying against the pedestal, bricks that slip out of the
-# three fingers while carried, and episodes that run out of their 250 steps. The policy is trained on the
-# successful demonstrations only.
+# pedestal's height. The policy is trained on the successful demonstrations only.
 #
 # ## Step 4 · What the actions look like
 #
@@ -210,8 +210,8 @@ assert actions.shape[1] == 9 and (error <= bound + 1e-6).all()
 # ## Step 5 · Training, on a CPU
 #
 # The recipe is `configs/dmc_policy.json`: the LIBERO-mini recipe's model and loss (2D masks, $\lambda = 0.5$,
-# layer-aligned Bridge Attention), with the suite's two cameras, proprioception and actions. Its header records how it
-# was trained.
+# layer-aligned Bridge Attention), with the suite's two cameras plus one on the hand (`wrist`), its proprioception
+# and actions, trained three times as long as LIBERO-mini's policy. Its header records how it was trained.
 
 # %%
 policy, meta = TSMaskPolicy.load(SHIPPED)
@@ -224,7 +224,7 @@ fig, ax = plt.subplots(figsize=(6, 2.8))
 ax.plot([r["step"] for r in log if "mask_loss" in r], [r["mask_loss"] for r in log if "mask_loss" in r], color=CYCLE[0])
 ax.set_xlabel("step"); ax.set_ylabel("masked-token loss")
 plt.show()
-assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
+assert policy.cameras == ("front", "left", "wrist") and policy.normalizer.dim == 9
 
 # %% [markdown]
 # ## Step 6 · Success, with intervals and returns
@@ -233,11 +233,11 @@ assert policy.cameras == ("front", "left") and policy.normalizer.dim == 9
 # layouts, 50 per task; its table is read here beside the regression head's, trained on the same 400
 # demonstrations per task and evaluated on the same layouts (commands: RESULTS.md).
 #
-# **What it shows.** Neither policy reaches the expert: reach is solved two times in three, lift and place
-# far less; regression leads on lift, unlike on LIBERO-mini. What mattered (RESULTS.md): with the
-# joint velocities in `proprio`, both policies repeated their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; a camera on the hand
-# (`make(name, cameras=["front", "left", "wrist"])`) lifts reach to 94%, while on place the hand often
-# never reaches the brick. Training 3x longer: lift 74, 50 and 70% over three retrains; compare over seeds.
+# **What it shows.** Neither policy reaches the expert on lift and place; reach nearly does. Regression leads
+# here, unlike on LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies
+# repeat their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the camera on the
+# hand raised reach from two layouts in three to over 90%; training three times as long raised TS-Mask's lift
+# from 36% to 58%. Most failures close the fingers beside the brick.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
@@ -271,7 +271,7 @@ assert all(0 < r["steps"] <= 250 for r in here)
 # %% [markdown]
 # ## Step 7 · A rollout, as a video and in 3D
 #
-# The two recorded cameras side by side, then the same episode replayed in 3D from its stored physics states (nothing is
+# The three recorded cameras side by side, then the same episode replayed in 3D from its stored physics states (nothing is
 # re-simulated), with the first chunk's predicted path of the
 # pinch site: the joint velocities integrated for $T$ steps, then forward kinematics. The live viewer draws
 # such a path at every step, as in notebook 07:
@@ -284,8 +284,8 @@ assert all(0 < r["steps"] <= 250 for r in here)
 # ```
 
 # %%
-frames = np.concatenate([here[0][view] for view in policy.cameras], axis=2)     # front | left, per step
-fig, ax = plt.subplots(figsize=(6, 3))
+frames = np.concatenate([here[0][view] for view in policy.cameras], axis=2)     # front | left | wrist, per step
+fig, ax = plt.subplots(figsize=(7.5, 2.6))
 image = ax.imshow(frames[0])
 ax.set_axis_off()
 movie = animation.FuncAnimation(fig, lambda i: image.set_data(frames[i]) or [image], frames=range(len(frames)),
@@ -324,8 +324,8 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
 #   return is reported beside it.
 # - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; its
-#   demonstrations train the policy, which at this data and budget stays far below its expert, as does the
-#   regression baseline on the same data (Step 6).
+#   demonstrations train the policy, which stays far below its expert on lift and place, as does the
+#   regression baseline (Step 6).
 #
 # **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
 # decisions.
