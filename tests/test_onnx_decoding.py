@@ -19,13 +19,18 @@ def uint8_batch(words, batch):
     return obs
 
 
+def open_gates(model) -> None:
+    """Every Bridge gate at 0.7, so the task keys count (the gates start at tanh(0) = 0)."""
+    with torch.no_grad():
+        for block in model.expert.blocks:
+            block.attn.gate.fill_(0.7)
+
+
 @pytest.mark.parametrize("batch", [1, 3])
 def test_onnx_decoding_gives_the_eager_tokens(batch):
     model, words = tiny_model()
     model.eval()
-    with torch.no_grad():
-        for block in model.expert.blocks:          # an open gate, so the task keys count (they start at tanh(0) = 0)
-            block.attn.gate.fill_(0.7)
+    open_gates(model)
     obs = uint8_batch(words, batch)
     assert obs["instruction_padding"].any()                       # padded instructions: the mask matters
     onnx = OnnxReMask(model, threads=1)
@@ -105,9 +110,8 @@ def test_the_exported_expert_pass_is_the_experts_function(aq_summary):
         model.expert = ActionExpert(replace(model.expert.config, aq_summary=True, num_aq=3))
     model.eval()
     cfg = model.expert.config
+    open_gates(model)
     with torch.no_grad():
-        for block in model.expert.blocks:          # an open gate, so the task keys count (they start at tanh(0) = 0)
-            block.attn.gate.fill_(0.7)
         condition = model.expert.condition(model.backbone(tiny_batch(words, 3)))
         assert condition[0].key_padding is not None and (condition[0].aq_summary is not None) == aq_summary
         tokens = torch.randint(0, cfg.num_bins + 1, (3, cfg.T, cfg.D), generator=torch.Generator().manual_seed(0))
