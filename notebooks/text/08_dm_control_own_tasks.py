@@ -57,7 +57,7 @@ from tsmask_lite.course.viz import CYCLE
 from tsmask_lite.envs import LIBERO_MINI, interface, list_tasks, make
 from tsmask_lite.envs.dmc import SUCCESS_REWARD, SUCCESS_STEPS
 from tsmask_lite.pipeline.collect import record_episode
-from tsmask_lite.pipeline.evaluate import run_episodes, save_rollout
+from tsmask_lite.pipeline.evaluate import paired_comparison, run_episodes, save_rollout
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.pipeline.viewer import export_html
 from tsmask_lite.tokenizer import ActionNormalizer, UniformActionTokenizer
@@ -76,10 +76,10 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 # constructor: the arena, the arm, the props, the `front_close` camera and the reward are dm_control's, and the
 # reward is passed through unchanged. The course adds dm_control's own `left_close` camera: from the front alone,
 # reach's floating target looks the same nearer and higher as farther and lower; from the side, depth is the
-# image's horizontal axis. On request, a third camera rides on the hand (`wrist`): it shows where the brick lies
-# relative to the fingers, what a grasp must correct. Rendering skips shadows, reflections and multisampling: faster on a CPU, and the
-# reward reads the state, not the image. The course adds an
-# instruction per task, a `proprio` vector, and a success test (Step 2).
+# image's horizontal axis. A third camera rides on the hand (`wrist`): it shows where the brick lies relative to
+# the fingers, what a grasp must correct. The suite's default is the two fixed views; the shipped recipe records
+# all three (`configs/dmc_policy.json`). Rendering skips shadows, reflections and multisampling, for speed; the
+# reward reads the state. The course adds an instruction per task, a `proprio` vector, and a success test (Step 2).
 #
 # What a policy sees and does differs from LIBERO-mini: a property of the suite, `envs.interface(name)`,
 # which collection, training and evaluation read.
@@ -100,7 +100,7 @@ spec = env.action_spec()
 for label, suite in [("LIBERO-mini", LIBERO_MINI), ("dmc", interface(TASKS[0]))]:
     print(f"{label:>12}: cameras {suite.cameras}, {suite.action_dim}-D actions, {suite.image_size} px by default")
 print("dmc action bounds:", spec.minimum.round(2).tolist(), "to", spec.maximum.round(2).tolist())
-assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front", "left")
+assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front", "left")      # the default; recipes may add wrist
 
 # %% [markdown]
 # The action is dm_control's: six arm joint velocities (rad/s, at most 0.63 or 0.84) and three finger
@@ -119,18 +119,17 @@ assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front", "left")
 #
 # Below, one demonstration each of reach and lift (the expert of Step 3, with DART noise `noise=0.1`) and the
 # reward at every step. The reward reads the state, so the
-# recorded states are replayed in a fresh environment of the same layout (reseeded: the target's position
-# comes from the layout). Each curve ends where success is declared: the tenth step in a row at 0.9 or more.
+# recorded states are replayed in a fresh environment of the same layout. Each curve ends where success is declared: the tenth step in a row at 0.9 or more.
 
 # %%
 recorded = {}
 for name in TASKS[:2]:
     env = make(name, seed=0, image_size=80)
-    recorded[name] = record_episode(env, name, seed=7, noise=0.1, post_success_steps=0)
+    recorded[name] = record_episode(env, name, seed=7, noise=0.1, post_success_steps=0)   # layout 7; stop at success
 fig, ax = plt.subplots(figsize=(8, 3))
 for k, (name, episode) in enumerate(recorded.items()):
     env = make(name, seed=0, image_size=80)
-    env.random_state.seed(7)
+    env.random_state.seed(7)                          # the same layout 7: the target's position is drawn at reset
     env.reset()
     rewards = []
     for qpos in episode["qpos"][1:]:                  # replay the recorded states; the reward reads the state
@@ -210,8 +209,8 @@ assert actions.shape[1] == 9 and (error <= bound + 1e-6).all()
 # ## Step 5 · Training, on a CPU
 #
 # The recipe is `configs/dmc_policy.json`: the LIBERO-mini recipe's model and loss (2D masks, $\lambda = 0.5$,
-# layer-aligned Bridge Attention), with the suite's two cameras plus one on the hand (`wrist`), its proprioception
-# and actions, trained three times as long as LIBERO-mini's policy. Its header records how it was trained.
+# layer-aligned Bridge Attention), with the three cameras, the suite's proprioception and actions, trained for
+# 15,000 steps (LIBERO-mini's policy: 7,500). Its header records how it was trained.
 
 # %%
 policy, meta = TSMaskPolicy.load(SHIPPED)
@@ -230,14 +229,14 @@ assert policy.cameras == ("front", "left", "wrist") and policy.normalizer.dim ==
 # ## Step 6 · Success, with intervals and returns
 #
 # `python -m tsmask_lite.evaluate --checkpoint data/checkpoints/dmc/policy.safetensors` evaluates on held-out
-# layouts, 50 per task; its table is read here beside the regression head's, trained on the same 400
-# demonstrations per task and evaluated on the same layouts (commands: RESULTS.md).
+# layouts, 50 per task; its table is read here beside the regression baseline's (`configs/dmc_regression.json`: the
+# same demonstrations and steps), on the same layouts, and the two are paired layout by layout.
 #
 # **What it shows.** Neither policy reaches the expert on lift and place; reach nearly does. Regression leads
-# here, unlike on LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies
-# repeat their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the camera on the
-# hand raised reach from two layouts in three to over 90%; training three times as long raised TS-Mask's lift
-# from 36% to 58%. Most failures close the fingers beside the brick.
+# here, unlike on LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies repeat
+# their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the camera on the hand
+# raised reach from two layouts in three to over 90%; training three times as long raised TS-Mask's lift from 36%
+# to 58%. Most lift failures never raise the brick.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
@@ -255,6 +254,13 @@ for name in [*TASKS, "average"]:
     print(row)
 assert all(t["episodes_per_task"] >= 50 and set(t["tasks"]) == set(TASKS) for t in tables.values())
 assert tables["TS-Mask"]["seed"] == tables["regression"]["seed"]            # the same held-out layouts
+pair = paired_comparison(tables["regression"], tables["TS-Mask"])
+print(f"layouts only regression solves: {pair['a_only']}, only TS-Mask: {pair['b_only']}, "
+      f"exact McNemar p = {pair['p_value']:.3f}")
+for head, table in tables.items():
+    lift = [f["best_reward"] for f in table["failures"]["dmc/lift_brick"]]
+    print(f"{head}: {sum(b <= 0.01 for b in lift)} of {len(lift)} lift failures never raise the brick")
+assert pair["a_only"] + pair["b_only"] + pair["both"] + pair["neither"] == 3 * tables["TS-Mask"]["episodes_per_task"]
 
 # %% [markdown]
 # A few episodes here, on layouts of seed 123; one is kept for the next step.
@@ -320,12 +326,12 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # ## Summary
 #
 # - The same collect, train, evaluate and viewer commands run on dm_control's own Jaco-arm tasks; what differs
-#   (cameras, action size, image size) is a property of the task suite, `envs.interface`.
+#   (default cameras, action size, image size) is a property of the task suite, `envs.interface`; a recipe may
+#   add cameras (the shipped one adds the wrist view).
 # - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
 #   return is reported beside it.
-# - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; its
-#   demonstrations train the policy, which stays far below its expert on lift and place, as does the
-#   regression baseline (Step 6).
+# - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; both policies
+#   trained on its demonstrations stay far below it on lift and place (Step 6).
 #
 # **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
 # decisions.
