@@ -19,7 +19,7 @@
 # ReMask decodes a chunk in I = 8 iterations over all T x D = 32 tokens, 7 expert passes (the first iteration
 # keeps no token, so the second reuses its logits: notebook 04); an autoregressive head needs 32 passes of one
 # token each. The paper's speed argument is that a pass over 32 tokens costs about what a pass over one costs. On
-# the course's 607k-parameter model on a CPU, ReMask is only about 2x faster. This notebook shows why, and when
+# the course's 607k-parameter model on a CPU, ReMask is only 1.6-2x faster (README's heads table, RESULTS.md). This notebook shows why, and when
 # the paper's regime holds, with a cost model whose constants you measure on your own machine.
 #
 # **You will learn**
@@ -180,19 +180,21 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 # %% [markdown]
 # The model under-predicts more often than not: element-wise work and small convolutions are priced coarsely.
 #
-# On one thread ReMask's advantage *shrinks* as the model grows: 2x at the course's size, about 1.3x at the paper's
-# shape. The reason is the reference machine's balance, about 4 FLOPs per byte (the JSON's `hosts`; yours is
-# printed in Step 1). A 32-token pass does 16, so there it is compute-bound: at the paper's shape each of ReMask's
-# 7 passes costs about 3 one-token passes, so it saves little. At batch 10 it is worse. Ten one-token passes side
-# by side do 5 FLOPs per byte, so the autoregressive head becomes compute-bound too; then the arithmetic decides,
-# and ReMask does 7 times as much of it (7 passes over 32 tokens against 32 over one). The autoregressive head is
-# faster there at every Qwen size on one thread.
+# On one thread ReMask's advantage *shrinks* as the model grows: 2x at the course's size, 1.25x at the paper's
+# shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: about 4 FLOPs per
+# byte on one thread (3 at 32 rows; the JSON's `hosts`, yours printed in Step 1). A 32-token pass does 16, so
+# there it is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it
+# saves little. At batch 10 it is worse. Ten one-token passes side by side do 5 FLOPs per byte, so the
+# autoregressive head becomes compute-bound too; then the arithmetic decides, and ReMask's expert does 7 times as
+# much of it (7 passes over 32 tokens against 32 over one; the VLM pass, the same for both, narrows the total).
+# The autoregressive head is faster there at every Qwen size on one thread.
 
 # %% [markdown]
 # ## Step 4 · What the GPU regime looks like
 #
-# A GPU does about 20 FLOPs per byte in float32, so a 32-token pass stays bound by its weight reads: that is the
-# paper's regime. `GPU_SPECS` holds an H100's data-sheet numbers (not measurements), with 67 TFLOP/s assumed at
+# A GPU does about 20 FLOPs per byte in float32, so by arithmetic and weight reads alone a 32-token pass (16 FLOPs
+# per byte) costs what a one-token pass costs, its weight reads: the paper's regime, *if* those two terms are
+# what a pass costs. `GPU_SPECS` holds an H100's data-sheet numbers (not measurements), with 67 TFLOP/s assumed at
 # every row count. Two ways of driving it are priced. Eager PyTorch: an assumed 6 us per operation, plus this
 # machine's Python around every module. A replayed CUDA graph: an assumed 1 us per kernel and no Python. Here are
 # the course's profiles from Step 2, priced both ways:
@@ -202,15 +204,18 @@ gpus = {name: gpu_constants(name, host) for name in GPU_SPECS}
 for name, p in counts.items():
     priced = "   ".join(f"{g}: {1e3 * p.predict_s(c):6.2f} ms" for g, c in gpus.items())
     print(f"course {name:14s} this CPU: {1e3 * p.predict_s(host):6.2f} ms   {priced}")
-print(json.dumps(bench["crossover"], indent=1))     # per machine: the first scale at 3x at batch 1 (null: none), the largest ratio
+print(json.dumps(bench["crossover"], indent=1))     # batch 1, per machine: the first scale at 3x (null: none), the largest ratio
 assert all(p.predict_s(c) > 0 for p in counts.values() for c in gpus.values())
 
 # %% [markdown]
-# On the GPU the weight reads stop deciding. At the paper's shape an expert pass reads about 0.25 GB (the
+# They are not: on the GPU the weight reads stop deciding. At the paper's shape an expert pass reads about 0.25 GB (the
 # conditioning keys and values are computed once per chunk) in under 0.1 ms, but it runs about 1,000 operations.
 # Even at 1 us each, they cost more than the reads. So the predicted ratio stays near the ratio of operation counts,
-# about 3x, eager or graphed (`crossover` above). The ratio could approach 32 / 7 (the shared VLM pass keeps it
-# below) only if a pass cost no more than its weight reads: fused kernels, not only a bigger model.
+# about 3x, eager or graphed. The 3x line is the advantage the course set as its target (RESULTS.md, "Speed");
+# `crossover` above reads it at batch 1: no scale reaches it on this CPU, and the GPU prediction sits at it
+# (just above with a replayed graph, just below eager) from the course's size to the paper's. The ratio could
+# approach 32 / 7 (the shared VLM pass keeps it below) only if a pass cost no more than its weight reads: fused
+# kernels, not only a bigger model.
 #
 # ## Exercise · One product's time
 #
@@ -236,7 +241,7 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - A pass costs its arithmetic or its weight reads, whichever is slower, plus a fixed price per operation and per
 #   module call; micro-benchmarks measure the constants on your machine.
 # - At the course's size the fixed prices are nearly all of it, so ReMask's advantage over autoregressive decoding
-#   follows the operation counts: about 2x measured.
+#   follows the operation counts: 1.6-2x measured.
 # - On a CPU the advantage shrinks with size: a 32-token pass is bound by arithmetic, so it costs several
 #   one-token passes.
 # - On a GPU a 32-token pass costs what one token costs. The model predicts about 3x, held there by the number of

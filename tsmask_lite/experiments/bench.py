@@ -19,7 +19,7 @@ where it is about the same; within one run, compare the ratios.
 Latency does not depend on the weights: the TS-Mask model is the shipped policy when it exists,
 the two baseline heads are freshly initialised at the same width and depth. ReMask decodes as the
 policy does (its header: sampled tokens for the shipped one); the autoregressive head decodes greedily,
-its better setting in the evaluation (and the cheaper one, so the speed-up is not flattered).
+the cheaper setting, so the speed-up is not flattered (README's heads table times each head as evaluated).
 The JSON's ``checkpoint`` is the path the weights were read from and ``checkpoint_sha256`` the file's
 digest, so a file later replaced at that path is not mistaken for what was timed.
 

@@ -20,12 +20,12 @@ $c_\text{elem}$; a loop of small functional operations for $c_\text{op}$; and a 
 layers for $c_\text{module}$ (its time less its operations' share). ``profile`` counts all of it for
 any callable by running it once under a ``TorchDispatchMode``.
 
-At the course's size a pass is almost all overhead, so seven ReMask passes over 32 tokens cost about
-seven one-token passes. On a GPU at the paper's size a one-token pass is bound by $W/B$ and a
-32-token pass costs about what one token costs, the regime of the paper's speed argument (Sec.
-"Training and Inference"); on a CPU, whose balance is a few FLOPs per byte, a 32-token pass is
-compute-bound instead (notebook 09). ``GPU_SPECS`` holds a GPU's constants from its data sheet (not measured here) to
-predict that regime.
+At the course's size a pass is almost all overhead, so a pass over 32 tokens costs about twice a
+one-token pass, not 32 times. The paper's speed argument (Sec. "Training and Inference") is that on a
+GPU at its size both are bound by $W/B$, so 32 tokens cost what one costs; on a CPU, whose balance is
+a few FLOPs per byte, a 32-token pass is compute-bound instead. ``GPU_SPECS`` holds a GPU's constants
+from its data sheet (not measured here) to predict that regime: there the operations' overheads
+outweigh the weight reads (notebook 09).
 """
 
 from __future__ import annotations
