@@ -1,5 +1,5 @@
 # The course's two entry points (README quick start):
-#   make course   set up .venv (CPU torch pinned, the package editable) and open JupyterLab
+#   make course   set up .venv (torch pinned, the package editable) and open JupyterLab
 #   make test     set up the same way, lint (ruff), then run the unit tests and every notebook (fast mode)
 # Other targets: setup (only install), lint (only ruff), notebooks (sync each notebook with its text
 # form in notebooks/text/), html (executed HTML copies in build/html), book (the course as a static

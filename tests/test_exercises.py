@@ -71,6 +71,12 @@ def test_temporal_stage_checker():
     assert "generator" in check_temporal_stage(unseeded).message
     assert "shape" in check_temporal_stage(lambda b, T, r, g=None: torch.zeros(b, T, 1, dtype=torch.bool)).message
 
+    def tensor_ratios_only(batch, T, ratio, generator=None):      # a float ratio has no .clone: it raises
+        return masking.temporal_stage(batch, T, ratio.clone(), generator)
+
+    floats = check_temporal_stage(tensor_ratios_only)               # reported, not raised out of the checker
+    assert floats.status == "wrong" and "AttributeError" in floats.message
+
 
 def test_bridge_scores_checker():
     assert check_bridge_scores(solutions.bridge_scores).passed

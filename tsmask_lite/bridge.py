@@ -116,7 +116,9 @@ class ConditionKV:
 class BridgeAttention(nn.Module):
     """The paper's Bridge Attention over [self, AQ, task] keys; ``.gate`` is the scalar g.
 
-    ``width`` is the action-token width, ``cond_width`` the VLM's width.
+    ``width`` is the action-token width, ``cond_width`` the VLM's width. Each stream's keys and values
+    come from one linear layer (``kv_self``, ``kv_aq``, ``kv_task``) where the paper says "independent
+    MLP projections" (docs/design.md, section 4).
     """
 
     def __init__(self, width: int, num_heads: int, cond_width: int | None = None) -> None:

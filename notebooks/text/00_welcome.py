@@ -63,8 +63,9 @@ print(f"MUJOCO_GL={MUJOCO_GL}  fast mode={FAST}")
 #
 # The course stands on a few well-kept libraries: **torch** (the model), **mujoco** and **dm-control** (physics
 # and the task suite), **viser** (the 3D viewer in the browser), **matplotlib** (every figure) and
-# **opencv-python-headless** (image and video handling). The set-up command installs a CPU build of torch
-# pinned to the version the course is tested with.
+# **opencv-python-headless** (image and video handling). The set-up command installs torch at the version the
+# course is tested with (on Linux PyPI serves its CUDA build; README, Troubleshooting, shows how to take the small
+# CPU wheel instead).
 
 # %%
 import cv2
@@ -107,8 +108,8 @@ assert 1 <= threads <= max(cores, 1)
 # because mujoco reads the variable only once.
 #
 # Software rendering spends most of its time on the shadow map. The task suite of notebook 05 therefore
-# renders with shadows, reflections and multi-sampling off; here we see what that costs and saves on a
-# classic dm_control scene.
+# renders with shadows, reflections and multi-sampling off; here we turn off the first two on a classic
+# dm_control scene and see what that saves.
 
 # %%
 from dm_control import suite
@@ -147,12 +148,16 @@ assert image_plain.std() > 5, "the render is blank: check MUJOCO_GL (see README,
 # ## Step 4 · The big picture
 #
 # The paper's Fig. 1 in one drawing. Two camera images (a third-view "front" camera and a wrist camera), the
-# instruction and a set of learnable **Action Query** tokens enter a VLM of L transformer layers. The hidden
+# instruction, the robot's state and a set of learnable **Action Query** tokens enter a VLM of L transformer
+# layers. The hidden
 # states of *every* layer, $\mathbf{H}=\{H^{(l)}\}_{l=1}^{L}$, condition a **Discrete Diffusion Action Expert**
 # whose block $l$ reads VLM layer $l$ ("layer-aligned conditioning") through **Bridge Attention**. The expert
 # works on a $T \times D$ grid of action tokens ($T$ time steps, $D$ action dimensions), some of them
 # `[MASK]`; during training the mask is the paper's **temporal-spatial 2D mask**, at inference a **ReMask**
-# loop starts from an all-masked grid and fills it in a few parallel passes.
+# loop starts from an all-masked grid and fills it in a few parallel passes. That is *discrete diffusion*: the
+# noise is replacing tokens by `[MASK]`, and the expert learns to undo it. ReMask fills every masked token,
+# masks the least confident again, and repeats, I times in all (notebook 04). $D$ is 7 in the paper's LIBERO
+# (and notebooks 02-03), 4 on the course's own tasks (notebooks 05-07), 9 on dm_control's Jaco arm (08).
 
 # %%
 fig, ax = plt.subplots(figsize=(11, 4.8))
@@ -184,7 +189,9 @@ assert sum("expert block" in t.get_text() for t in ax.texts) == 3, "one expert b
 # | 04 ReMask inference | `losses.py`, `decoding.py`, `course/toy_task.py` | Training and Inference |
 # | 05 dm-control tasks | `envs/`, `pipeline/collect.py`, `pipeline/data.py`, `pipeline/viewer.py` | Experiment Setup (LIBERO, in miniature) |
 # | 06 train a policy | `pipeline/config.py`, `pipeline/policy.py`, `pipeline/train.py` | Training and Inference |
-# | 07 evaluate and view | `pipeline/evaluate.py`, `experiments/ablations.py`, `experiments/bench.py`, `pipeline/viewer.py` | Experiments: Results and Analysis, Ablation Study |
+# | 07 evaluate and view | `pipeline/evaluate.py`, `experiments/ablations.py`, `pipeline/viewer.py` | Experiments: Results and Analysis, Ablation Study |
+# | 08 dm_control's own tasks | `envs/dmc.py`, `envs/__init__.py` | beyond the paper: a second benchmark |
+# | 09 decoding at scale | `utils/cost_model.py`, `experiments/scales.py` | Training and Inference (the speed argument) |
 
 # %%
 fig, ax = plt.subplots(figsize=(12, 2.4))

@@ -177,7 +177,7 @@ assert np.abs(decoded - trajectory).max() <= 1 / 256
 #
 # Every value inside a bin decodes to the bin's centre, so the error is at most half a bin width:
 # $\frac{1}{2}\cdot\frac{2}{V} = \frac{1}{V} = \frac{1}{256}$. For values spread over the bin it is uniform on
-# $[-1/V, 1/V]$, with RMS $\frac{1}{V\sqrt{3}}$. More bins, less error, but a larger output layer (one logit
+# $[-1/V, 1/V]$, with RMS $\frac{1}{V\sqrt{3}}$ (a uniform error on $[-a, a]$ has RMS $a/\sqrt{3}$). More bins, less error, but a larger output layer (one logit
 # per bin per token) and rarer training examples per bin.
 
 # %%
@@ -247,7 +247,7 @@ for label, bad in problems.items():
     else:
         raise AssertionError(f"{label} was accepted")
 try:
-    tok.decode(np.array([3, 256]))          # 256 is the [MASK] id in notebook 03
+    tok.decode(np.array([3, 256]))          # the expert reserves id V = 256 for [MASK] (notebook 03): not a bin
 except ValueError as exc:
     print(f"{'mask id':>15}: {exc}")
 else:
@@ -256,7 +256,8 @@ else:
 # %% [markdown]
 # ## Step 7 · Why uniform bins and not a VQ-VAE?
 #
-# Many token VLAs learn a codebook (VQ-VAE) that maps a whole action chunk to a few codes. The paper declines:
+# Many token VLAs learn a codebook (VQ-VAE) that maps a whole action chunk to a few codes: a codebook is a set of
+# prototype chunks, and a chunk is replaced by the index of its nearest prototype. The paper declines:
 # "VQ-VAE typically introduces strong compression over action sequences, which can overly compress temporal
 # dependencies and inter-dimensional coupling, leading to the loss of fine-grained spatio-temporal information
 # critical for action generation." Uniform bins keep one token per scalar: the grid keeps its time and

@@ -50,7 +50,7 @@ from tsmask_lite.utils.runtime import fast_mode, seed_everything
 FAST = fast_mode()                  # TSMASK_FAST=1: fewer sampled masks, same steps
 seed_everything(0)
 N = 4_000 if FAST else 40_000       # masks sampled per statistic
-T, D = 8, 7                         # the paper's chunk length 8; LIBERO's 7-D actions (6-DoF + gripper)
+T, D = 8, 7                         # the paper's chunk length 8; LIBERO's 7-D actions (the course's own tasks: 4)
 SCHEMES = {"2d": "2D temporal-spatial", "1d": "1D, same r", "1d_matched": "1D, matched count"}
 
 
@@ -118,7 +118,8 @@ assert mask.sum() == frames * D + (T - frames) * per_frame == 36
 #
 # Three schemes at the same four values of $t$:
 # - **2D** (the paper): whole frames, then a fixed number of dimensions in every other frame;
-# - **1D** (InterMask-style): $\mathrm{round}(rTD)$ positions anywhere;
+# - **1D** (InterMask-style, the "conventional 1D random masking" the paper cites as its baseline, Javed et al.
+#   2024): $\mathrm{round}(rTD)$ positions anywhere, each chosen independently of the grid's axes;
 # - **1D, matched**: as many positions as 2D hides, but anywhere. It separates the *shape* of the mask from
 #   its *amount*.
 
@@ -153,7 +154,7 @@ for t in ts:
 #
 # The counts are fixed by $r$, so the masked fraction is a step function of $t$. 1D hides $\approx r$. 2D hides
 # $\mathrm{round}(rT)\,D + (T - \mathrm{round}(rT))\,\mathrm{round}(rD)$ tokens, about $1 - (1 - r)^2$ of the grid:
-# at $r = 0.5$ that is 75%, not 50%. (One exception: below $r = 1/(2T)$ both counts round to zero and 2D
+# at $r = 0.5$ about 75%, not 50% (here 44 of the 56 tokens: the counts round half up). (One exception: below $r = 1/(2T)$ both counts round to zero and 2D
 # hides only the single token of the at-least-one rule, while 1D may hide two or three.) Averaged over training ($t \sim U(0,1)$) 2D hides about 77% and 1D about
 # 64%. A 1D-against-2D ablation at the same $r$ therefore changes two things at once; the matched 1D mask
 # changes only the shape. The dots are measured on sampled masks, the lines are the exact counts.
@@ -235,7 +236,7 @@ assert len(per_frame["1d_matched"].unique()) > 3, "1D spreads the count over fra
 
 # %% [markdown]
 # Read the table and the curves: at the same amount hidden (2D against matched 1D), 2D leaves whole gaps in
-# time at every ratio, while 1D scatters its tokens and leaves whole frames only once nearly everything is
+# time at every ratio with $\mathrm{round}(rT) \ge 1$, while 1D scatters its tokens and leaves whole frames only once nearly everything is
 # masked (at high $r$ both hide almost the whole grid, which is why the averages are closer than the curves).
 # Every frame 2D does not remove keeps exactly $D - \mathrm{round}(rD)$ visible dimensions. Whole *dimensions*
 # are about as common under 2D as under matched 1D: the paper's spatial stage draws its dimensions
@@ -247,7 +248,8 @@ assert len(per_frame["1d_matched"].unique()) > 3, "1D spreads the count over fra
 # Write `temporal_stage(batch, T, ratio, generator)`: for each sample choose $\mathrm{round}(rT)$ frames uniformly at
 # random and return a bool tensor of shape `(batch, T)`, True for chosen frames. `ratio` is a float or a
 # `(batch,)` tensor. Round half up (`floor(x + 0.5)`), and draw every random number from `generator`.
-# Hint: give each frame a random score (`torch.rand(batch, T, generator=generator)`) and keep the $k$ lowest.
+# Hint: give each frame a random score (`torch.rand(batch, T, generator=generator)`) and keep the $k$ lowest;
+# with $k$ a `(batch, 1)` tensor, a frame is chosen where its rank among the scores (`argsort().argsort()`) is below $k$.
 
 # %%
 # EXERCISE: temporal_stage

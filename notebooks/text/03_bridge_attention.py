@@ -75,7 +75,8 @@ print(vlm_config)
 # tokens, one proprioception token, and the learnable Action Queries at the end. The model is untrained here and
 # the pixels are random: this notebook studies shapes and mechanics, notebook 06 trains.
 #
-# **A deviation from the paper, on purpose.** The image encoders are FiLM-conditioned on the instruction, and
+# **A deviation from the paper, on purpose.** The image encoders are FiLM-conditioned on the instruction (FiLM:
+# each feature map becomes $x\,(1 + \gamma(c)) + \beta(c)$, with $\gamma, \beta$ computed from the instruction $c$), and
 # the pooled instruction is added to every token. The paper's 0.5B language model mixes language into vision
 # by attention; a tiny model trained from scratch tends to ignore a one-word difference in the instruction
 # without this. The evidence is a prototype's, not this policy's: an L1-regression policy on 3 tasks (50
@@ -121,12 +122,15 @@ assert len(out.aq_index) == vlm_config.num_action_queries + 1, "AQ stream: the A
 #
 # The paper's equation maps line by line onto `BridgeAttention.forward`. One trick: since
 # $\tanh(g)\, Q K_{task}^\top = Q\,(\tanh(g) K_{task})^\top$, the code scales the task *keys* and then runs one
-# ordinary softmax attention over the concatenated keys. The AQ and task keys and values depend only on the VLM
-# states, so `condition_kv` computes them once per chunk and ReMask reuses them across iterations.
+# ordinary softmax attention over the concatenated keys (`F.scaled_dot_product_attention` computes
+# $\mathrm{softmax}(QK^\top/\sqrt{d_h})V$). The AQ and task keys and values depend only on the VLM
+# states, so `condition_kv` computes them once per chunk and ReMask reuses them across iterations. Where the
+# paper projects each stream's keys and values with "independent MLP projections", the course uses one linear
+# layer per stream (`kv_self`, `kv_aq`, `kv_task`), as VLA-Adapter does.
 
 # %%
 source = inspect.getsource(BridgeAttention.condition_kv)        # once per chunk: AQ and task keys, tanh(g) applied
-print(source[source.index("k_aq, v_aq = "):source.index("return ConditionKV")])
+print(source[source.index("k_aq, v_aq = "):source.index("if task_padding is None or")])
 source = inspect.getsource(BridgeAttention.forward)             # every ReMask iteration
 start = source.index("q = self.rope(")
 print(source[start:source.index("out = self.out_proj")])
@@ -197,10 +201,12 @@ assert result.status in ("correct", "not attempted yet"), result.message
 
 # %%
 attn = model.expert.blocks[0].attn
+# block 1's input as ActionExpert.forward builds it: token, time and dimension embeddings, then the block's norm
 x = model.expert.blocks[0].norm_attn(model.expert.token_embedding(tokens).flatten(1, 2)
                                      + model.expert.time_embedding.weight.repeat_interleave(D, 0)
                                      + model.expert.dim_embedding.weight.repeat(T, 1))
 # a larger scale than at initialisation makes the effect visible: multiply the task states by 4
+# each expert block LayerNorms its VLM layer's states first (cond_norms[l]) before Bridge Attention reads them
 task_states = 4 * model.expert.cond_norms[0](out.hidden_states[0])[:, out.task_index]
 aq_states = model.expert.cond_norms[0](out.hidden_states[0])[:, out.aq_index]
 task_pad = out.padding[:, out.task_index]
@@ -249,7 +255,9 @@ assert attn.gate.grad is not None and attn.gate.grad.abs() > 0
 # positions. The paper says only that RoPE "is applied independently to each key branch"; this course reads that as
 # positions that restart at 0 in each branch (the paper does not say how positions are numbered). The self
 # branch numbers the action grid row by row, so token $(t, d)$ is at position $t \cdot D + d$; the AQ and task
-# keys count from 0 in their own order, and the queries use the self positions.
+# keys count from 0 in their own order, and the queries use the self positions. So between a query and an AQ or
+# task key, $m - n$ mixes the query's place in the grid with the key's place in its stream: no distance in time,
+# but a position-dependent modulation the model may learn to use.
 
 # %%
 rope = RotaryEmbedding(32)

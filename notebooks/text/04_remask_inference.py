@@ -116,8 +116,8 @@ assert show.actions.abs().max() <= 1 and show.tokens.shape == (400, 8, 3)
 #
 # The masked-token loss is a cross-entropy over the **masked positions only**: the unmasked tokens are inputs,
 # not questions. The step-unroll loss runs a second pass: the first pass's most confident predictions are written
-# back, as many stay masked as ReMask would leave at a random iteration, and the cross-entropy is taken again. The second pass trains the model on the kind of grid it
-# meets at inference: one partly filled by its own predictions rather than by the ground truth.
+# back, as many stay masked as ReMask would leave at a random iteration, and the cross-entropy is taken again. So it trains on grids like those inference
+# meets: partly filled by the model's own predictions.
 
 # %%
 fresh = make_toy_model(task, seed=0)
@@ -146,7 +146,7 @@ assert ((second_inputs == fresh.mask_id) == still_masked).all()
 #
 # A short run you can watch: AdamW, warm-up then cosine decay, fresh samples every step, 2D masks and
 # $\lambda = 0.5$ (the paper's). The rest of the notebook loads the shipped checkpoint, trained the same way for
-# longer (its command is printed below); set
+# longer (`configs/toy_2d.json`; the header's printed command names the module's old path); set
 # `TRAIN_FROM_SCRATCH = True` above to train it here (438 s on one thread, its header says).
 
 # %%
@@ -229,7 +229,7 @@ assert all(p <= m for p, m in zip(paper[1:], maskgit[1:])) and paper[3] < maskgi
 # %% [markdown]
 # ## Exercise · The count rule, and one ReMask iteration
 #
-# First the count. `remask_count(filled, i, I)` returns the paper's
+# First the count. `remask_count(filled, i, I)` returns (as an int) the paper's
 #
 # $$m_i=\left\lceil \gamma\!\left(\tfrac{i}{I}\right)|\Omega_i|\right\rceil, \qquad \gamma(u) = \cos\left(\tfrac{\pi u}{2}\right),$$
 #
@@ -401,8 +401,8 @@ assert overlap(variants["2d"]["mae_ci"], variants["2d_no_unroll"]["mae_ci"]), "c
 
 # %% [markdown]
 # What this toy says (one training seed each, so only large gaps count):
-# - the **1D mask at the same $r$** decodes with clearly the lowest error. It masks less in training (64% of the
-#   grid against 77%, notebook 02), so it trains more on nearly complete grids, like the later ReMask iterations;
+# - the **1D mask at the same $r$** decodes with clearly the lowest error. It masks less in training (on notebook
+#   02's 8 x 7 grid, 64% against 77% on average), so it trains more on nearly complete grids, like the later ReMask iterations;
 # - **2D against 1D at the matched count**: no difference beyond noise: the *amount* masked matters here, not the *shape*;
 # - **with and without the step-unroll loss**: no difference beyond noise at this budget.
 #

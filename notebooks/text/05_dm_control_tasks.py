@@ -18,20 +18,23 @@
 #
 # The paper reports LIBERO's four suites. This course mirrors them in miniature in `dm_control.composer`: a
 # table, a Cartesian gantry robot with a suction cup, coloured cubes, a bin and a plate, a fixed **front**
-# camera and a **wrist** camera, and one instruction per episode.
+# camera and a **wrist** camera, and one instruction per episode. (Built on dm-control's `composer`, it is not
+# dm_control's own Jaco-arm manipulation suite, the `dmc/` tasks of notebook 08.)
 #
 # **You will learn**
 # 1. the four suites (`spatial`, `object`, `goal`, `long`), three tasks each, seen from both cameras;
 # 2. the observation and action interface a policy gets (64 x 64 images, proprioception, 4-D actions);
-# 3. how the scripted experts solve the tasks, and how DART-style demonstrations are recorded;
+# 3. how the scripted experts solve the tasks, and how DART-style demonstrations (noise injected while the expert
+#    acts, Step 4) are recorded;
 # 4. what the demonstration data look like: action distributions, episode lengths, the tokenizer's error on real
 #    actions, and how many $T = 8$ chunks run past an episode end;
 # 5. how to replay any episode in 3D in the browser (viser).
 #
 # **Time:** about 31 s in full, 18 s in fast mode. **Needs:** notebook 00's rendering check and the tokenizer of 01.
 #
-# **In the paper** (Sec. "Experiment Setup"): LIBERO's Spatial, Object, Goal and Long suites test spatial
-# relations, object identity, goals in one layout, and long two-stage tasks. The code: `tsmask_lite/envs/`,
+# **In the paper** (Sec. "Experiment Setup"): LIBERO's four suites "cover object-centric understanding,
+# goal-conditioned generalization, spatial reasoning, and long-horizon manipulation"; here, spatial relations,
+# object identity, goals in one layout, and two-stage tasks. The code: `tsmask_lite/envs/`,
 # `tsmask_lite/pipeline/collect.py`, `tsmask_lite/pipeline/data.py`, `tsmask_lite/pipeline/viewer.py`.
 
 # %%
@@ -181,8 +184,8 @@ assert result.status in ("correct", "not attempted yet"), result.message
 #
 # `python -m tsmask_lite.collect --out DIR --episodes-per-task N --seed S` records demonstrations, one atomic file
 # per episode, resuming if interrupted, plus a manifest with the normalisation statistics. They are
-# **DART-style**: the robot executes the expert's action plus noise, and the file records the expert's clean
-# action, so the data contain small errors and their corrections, with correct labels. The course ships one
+# **DART-style**: the robot executes the expert's action plus noise (on the motion dimensions only, never on the
+# suction), and the file records the expert's clean action, so the data contain small errors and their corrections, with correct labels. The course ships one
 # episode per task in `data/sample/`; the full set goes to the git-ignored `data/cache/`.
 
 # %%
@@ -209,7 +212,8 @@ print("normaliser:", ds.normalizer.to_dict())
 assert np.abs(actions).max() <= 1 and len(ds) == len(actions)
 
 # %% [markdown]
-# The tokenizer of notebook 01 on these real actions (after normalisation), and how many training windows run
+# The tokenizer of notebook 01 on these real actions (after normalisation: each dimension's 1st to 99th percentile
+# maps to [-1, 1], and values outside that range are clipped), and how many training windows run
 # past an episode end, where the chunk is padded with the last action and the loss is masked by `valid`:
 
 # %%

@@ -37,7 +37,8 @@
 #
 # where $\mathcal{L}_{mask}$ is the cross-entropy on the positions hidden by the 2D mask and $\mathcal{L}_{unroll}$
 # the cross-entropy of a second pass on the positions still masked after the first pass's most confident
-# predictions are filled in. The course adds an auxiliary L1 regression of the chunk, $\mathcal{L}_{aux}$ (Step 2),
+# predictions are filled in. The course adds an auxiliary L1 regression of the chunk, $\mathcal{L}_{aux}$ (a small
+# head reads the Action Query stream and predicts the normalised chunk, weighted by `aux_weight` = 1; Step 2's table),
 # so the `loss` it logs is $\mathcal{L} + \mathcal{L}_{aux}$; `mask_loss` and `unroll_loss` are logged on their own.
 # The code: `tsmask_lite/pipeline/policy.py`, `tsmask_lite/pipeline/train.py`.
 
@@ -49,7 +50,7 @@ from tsmask_lite.utils.runtime import configure_rendering, fast_mode, seed_every
 
 MUJOCO_GL = configure_rendering()
 FAST = fast_mode()                      # TSMASK_FAST=1: a shorter training run on the sample data
-TRAIN_SHIPPED_FROM_SCRATCH = False      # True: retrain the shipped policy here (44-57 min measured on 2 CPU cores)
+TRAIN_SHIPPED_FROM_SCRATCH = False      # True: retrain the shipped policy here (42-57 min measured on a 2-core CPU)
 seed_everything(0)
 
 import matplotlib.pyplot as plt
@@ -66,7 +67,7 @@ from tsmask_lite.pipeline.data import DemonstrationDataset
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.pipeline.train import read_log, train
 
-DATA = Path("../data/cache/demos") if Path("../data/cache/demos/manifest.json").exists() and not FAST else Path("../data/sample")
+DATA = Path("../data/cache/demos160") if Path("../data/cache/demos160/manifest.json").exists() and not FAST else Path("../data/sample")
 SHIPPED = Path("../data/checkpoints/policy/tsmask_policy.safetensors")
 RECIPE = Path("../configs/policy.json")     # the shipped policy's recipe: collection, training, decoding
 SHIPPED_LOG = Path("../data/checkpoints/policy/train_log.jsonl")
@@ -78,7 +79,8 @@ print(f"fast mode: {FAST}; data: {DATA}; shipped checkpoint present: {SHIPPED.ex
 # `DemonstrationDataset` turns every step of every successful demonstration into a window: the front and wrist
 # images at step $t$, the instruction, the proprioception, and the next $T = 8$ actions, normalised to $[-1, 1]$
 # and tokenised into 256 uniform bins. `batch(indices)` gathers many windows at once. The training loop then
-# shifts each image by up to 4 pixels (augmentation for small images; colours stay, they name the cubes) and
+# shifts each image by up to 2 pixels (the recipe's `augment_shift`: augmentation for small images; colours stay,
+# they name the cubes) and
 # draws a 2D temporal-spatial mask per sample.
 
 # %%
@@ -127,7 +129,8 @@ assert (batch["tokens"] >= 0).all() and (batch["tokens"] < 256).all()
 #
 # **The shipped policy against the paper.** The recipe goes beyond the paper in many places, most of them switches
 # you can turn off (`--film false`, `--bin-sigma 0`, `--aux-weight 0`, ...). The table below is section 4.0 of
-# `docs/design.md`, read from that file; its sections 4.1-4.3 give each row's JSON and command. One row is computed
+# `docs/design.md`, read from that file; its sections 4.1-4.3 give each row's JSON and command. Its "170 validation
+# episodes" are held-out layouts the settings were chosen on (notebook 07, Terms), never Table I's. One row is computed
 # here: how often the step-unroll pass back-fills nothing.
 
 # %%
@@ -151,7 +154,8 @@ assert table.count("\n|") >= 15, "one row per difference"
 # ## Step 3 · A short training run
 #
 # A small model (width 32, one layer) on the data above, long enough to see the loss fall. The log is one JSON
-# object per logged step (`log.jsonl`); the held-out metrics come from greedy ReMask decoding. The plot separates
+# object per logged step (`log.jsonl`); held-out metrics, from greedy ReMask decoding, appear in a recipe that holds
+# out episodes (Step 4's log; this run holds none). The plot separates
 # the two cross-entropies from the logged total, which adds the auxiliary L1 term.
 
 # %%
@@ -185,8 +189,9 @@ assert log[-1]["loss"] < log[0]["loss"] - 0.3, "the loss fell"
 # normaliser statistics, the vocabulary, the decoding settings and the code version. Loading it runs no pickled
 # code. Set `TRAIN_SHIPPED_FROM_SCRATCH = True` in the setup cell to retrain it here instead (first
 # `python -m tsmask_lite.collect --config configs/policy.json`, from the repository root). On the machine the course
-# is measured on (2 cores, torch 2.13.0, the one thread the shipped run used) the retrain gives the shipped weights
-# bit for bit, and the cell below checks it when you retrain; another CPU, torch version or thread count gives a
+# is measured on (2 cores, torch 2.13.0, the same thread count) a retrain gave the weights of the run it repeated
+# bit for bit (the seed-0 run then shipped: RESULTS.md, "Training time"), and the cell below checks it when you
+# retrain; another CPU, torch version or thread count gives a
 # different run of the same recipe, and runs of this recipe differ in success by several points (notebook 07). Below, the logged loss and
 # the held-out accuracy of greedily decoded chunks; the log's `val_mae` is their mean absolute action error.
 
@@ -215,7 +220,7 @@ val = [r for r in full if "val_mae" in r]
 fig, axes = plt.subplots(1, 2, figsize=(12, 3.4))
 plot_curves([r["step"] for r in full], {"logged loss: L + L1 aux": [r["loss"] for r in full],
                                          "mask cross-entropy": [r["mask_loss"] for r in full]}, ax=axes[0], xlabel="step",
-            ylabel="loss", title="Shipped run: training loss (neighbour-bin targets)")
+            ylabel="loss", title="Shipped run: training loss (soft targets: floor ~1.8 nats)")
 plot_curves([r["step"] for r in val], {"exact token": [r["val_token_acc"] for r in val],
                                        "within 2 bins": [r["val_within_2"] for r in val]},
             ax=axes[1], xlabel="step", ylabel="share of held-out tokens", title="Shipped run: held-out accuracy")

@@ -16,7 +16,7 @@
 # %% [markdown]
 # # 07 · Evaluate the policy, compare with the paper, and watch it in 3D
 #
-# The last step: measure the trained policy's success honestly, set it beside the paper, and watch it.
+# The last step: measure the policy's success honestly, set it beside the paper, and watch it.
 #
 # **You will learn**
 # 1. how `python -m tsmask_lite.evaluate` measures success, and what a 95% interval and a paired test add;
@@ -35,7 +35,7 @@
 # *weak-task set* 20 layouts of each of the five weakest tasks, also seed 1000: every setting was chosen on these
 # two. Table I uses seed 0 (50 layouts per task) and chose nothing.
 #
-# **In the paper** (Sec. "Results and Analysis", Tables I, III, IV): 95.7% average success on LIBERO with a 0.5B
+# **In the paper** (Sec. "Results and Analysis", Table I; Sec. "Ablation Study", Tables III, IV): 95.7% average success on LIBERO with a 0.5B
 # backbone; 2D masks beat 1D, most on Long (91.6 against 85.0); $\lambda = 0.5$ beats 0 and 1 on Spatial
 # (95.4 against 90.8 and 91.5).
 
@@ -83,7 +83,7 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}")
 # ## Step 1 · Evaluate the shipped policy here
 #
 # `evaluate` runs the policy on held-out layouts of each task, several episodes side by side sharing one batched
-# decode per chunk. Here a few; Step 2 reads the full evaluation.
+# decode per chunk. Here a few; Step 2 reads the full run.
 
 # %%
 tasks = ["object/red_cube_in_bin", "long/red_in_bin_then_blue_on_plate"] if FAST else [t for s in SUITES for t in list_tasks(s)]
@@ -99,10 +99,10 @@ assert all(0 <= r <= 1 for r in here["tasks"].values())
 # ## Step 2 · Table I at course scale
 #
 # A success rate from $n$ episodes is a binomial estimate, so each comes with a 95% Wilson interval (you write it
-# in the exercise). With 150 episodes per suite the intervals are still 6 to 11 points wide.
+# in the exercise). With 150 episodes per suite the intervals are still up to 10 points wide.
 #
-# **What it shows.** 96.2% on average: every spatial and object episode, fewer on goal and long, which
-# fail mostly at stacking. The paper used a 0.5B pretrained backbone; ours has 607k parameters trained from
+# **What it shows.** 96.2% on average: every spatial and object episode, fewer on goal and long (mostly
+# stacking failures). The paper used a 0.5B pretrained backbone; ours has 607k parameters trained from
 # scratch on two CPU cores: a sanity check at small scale, not a reproduction.
 #
 # Two runs on the *same* layouts are compared layout by layout (`paired_comparison`, an exact McNemar test):
@@ -152,16 +152,17 @@ assert abs(table1["average_success"] - np.mean(list(table1["tasks"].values()))) 
 # chunk in one pass, discrete diffusion the whole $T \times D$ grid in a few parallel passes. Here all three sit
 # behind the same lite VLM, trained with the shipped recipe, each as its family does it: the regression head's
 # suction is a binary logit executed by its sign, and each head's decoding and execution length were chosen on
-# validation. All rows ran on the same 600 layouts.
+# validation (the L1-only row at the binary head's). All rows are seed-0 runs on the same 600 layouts (TS-Mask
+# 93.5%; Step 2's seed 4: 96.2%).
 #
 # **What it shows.**
 # - *TS-Mask leads* both baselines, layout by layout: the paper's ordering.
 # - *Executing the whole chunk rescues regression*: re-planning every step or two it hovers over the goal
 #   without releasing; executing all 8 actions, as OpenVLA-OFT does, it solves most layouts.
 # - *So does the binary gripper*: `regression_l1`, plain L1 on the suction too, never releases.
-# - *Sampling matters*: greedy TS-Mask almost never releases.
+# - *Sampling matters*: greedy TS-Mask rarely releases.
 # - *Offline error does not predict success*: `regression_l1` has the lowest held-out action error.
-# - *Cost*: regression is cheapest per action, autoregressive dearest.
+# - *Cost*: regression is cheapest, autoregressive dearest.
 
 # %%
 table = json.loads((RESULTS / "heads.json").read_text())           # python -m tsmask_lite.experiments.heads_table
@@ -297,7 +298,7 @@ assert rollout["predicted_path"].shape == (len(frames), 9, 3)
 # guesses; each grid gives an end-effector path, drawn beside the expert's (black) and in the 3D scene below.
 # With the count $m_i = \lceil \gamma(i/I)\,|\Omega_i| \rceil$ and $\gamma(1/8) = 0.98$, nothing is kept after the
 # first iteration, so the second sees the same grid: `remask_decode` reuses its logits and a chunk costs 7 passes.
-# The printout sets the sampled chunk beside a greedy decode of the same observation.
+# The printout adds a greedy decode of the same observation.
 
 # %%
 policy, _ = TSMaskPolicy.load(SHIPPED)
@@ -442,14 +443,13 @@ assert result.status in ("correct", "not attempted yet"), result.message
 #
 # - `python -m tsmask_lite.evaluate` measures success on held-out layouts with 95% Wilson intervals and diagnoses
 #   every failure; two runs on the same layouts are compared layout by layout with an exact McNemar test.
-# - The shipped policy succeeds in 96.2% of 600 episodes (the paper: 95.7%, a model a million times larger;
+# - The shipped policy succeeds in 96.2% of 600 episodes (the paper: 95.7%, a model about 800 times larger;
 #   five training seeds: 90.0 to 96.2%); its failures are mostly stacking, and in the two-stage tasks, doing the
 #   second stage in the wrong place.
-# - Behind one VLM, with the same recipe and each family's practice: TS-Mask beats the regression and
-#   autoregressive heads, and the regression head, best offline, is not best in closed loop. Judge a policy in
-#   closed loop.
+# - Behind one VLM, TS-Mask beats the regression and autoregressive heads; the head best offline is not best in
+#   closed loop. Judge a policy in closed loop.
 # - Offline, the step unroll is resolved better than none. In closed loop (three seeds), 1D masks lose on
-#   long unless they mask as many tokens as 2D, neither resolved.
+#   long unless they mask as many tokens as 2D; neither is resolved.
 #
 # **Next:** every result and its command is in RESULTS.md, every deviation from the paper in `docs/design.md`.
 # To go further, retrain with a sixth seed (notebook 06) and compare it with the shipped policy using your `mcnemar`.

@@ -45,6 +45,11 @@ class CheckResult:
         return f"[{self.status}] {self.message}"
 
 
+def _away_from_edges(points: np.ndarray, tok: UniformActionTokenizer) -> np.ndarray:
+    """``points`` without those within 1e-9 of a bin edge (where float rounding, not the bin rule, decides)."""
+    return points[np.abs(points[:, None] - tok.bin_edges[None, :]).min(axis=1) > 1e-9]
+
+
 def check_encode_scalar(encode_scalar: Callable[[float], int]) -> CheckResult:
     """Check a student's scalar encoder against the paper's rule (V = 256, 257 edges, left-closed
     bins, the last bin closed at +1) on edges, centres, both ends, points 1e-9 either side of an
@@ -56,7 +61,7 @@ def check_encode_scalar(encode_scalar: Callable[[float], int]) -> CheckResult:
     probes = np.concatenate([
         [-1.0, 1.0, 0.0, 1.0 - 1e-9, -1.0 + 1e-9],
         tok.bin_edges[1:-1:17], tok.bin_centers[::13].astype(np.float64),
-        tok.bin_edges[1:-1:29] - 1e-9, tok.bin_edges[1:-1:31] + 1e-9, rng.uniform(-1, 1, 200),
+        tok.bin_edges[1:-1:29] - 1e-9, tok.bin_edges[1:-1:31] + 1e-9, _away_from_edges(rng.uniform(-1, 1, 200), tok),
     ])
     expected = tok.encode(probes)
     for x, want in zip(probes.tolist(), expected.tolist()):
@@ -92,11 +97,19 @@ def check_temporal_stage(temporal_stage: Callable[..., torch.Tensor]) -> CheckRe
         i = bad[0].item()
         return CheckResult(WRONG, f"sample {i} with r = {ratio[i].item():.3f} masks {got[i].item()} frames; "
                                   f"the paper's rule round(rT) gives {want[i].item()}")
-    again = temporal_stage(batch, T, ratio, torch.Generator().manual_seed(0))
-    if not torch.equal(frames, again):
+    again, failed = _attempt(temporal_stage, (batch, T, ratio, torch.Generator().manual_seed(0)), "temporal_stage")
+    if failed:
+        return failed
+    if not isinstance(again, torch.Tensor) or not torch.equal(frames, again):
         return CheckResult(WRONG, "the same seeded generator gave different frames: draw all randomness "
                                   "from the generator argument")
-    half = temporal_stage(2000, T, 0.5, torch.Generator().manual_seed(1)).float().mean(dim=0)
+    half, failed = _attempt(temporal_stage, (2000, T, 0.5, torch.Generator().manual_seed(1)),
+                            "temporal_stage(2000, 8, 0.5, generator)")
+    if failed:
+        return failed
+    if not isinstance(half, torch.Tensor):
+        return CheckResult(WRONG, f"with a float ratio (r = 0.5) return a bool tensor too, got {type(half).__name__}")
+    half = half.float().mean(dim=0)
     if (half - 0.5).abs().max() > 0.06:
         return CheckResult(WRONG, f"at r = 0.5 each frame should be chosen about half the time; per-frame "
                                   f"rates were {[round(v, 2) for v in half.tolist()]}: choose frames uniformly")
@@ -315,7 +328,7 @@ def _stage_probes() -> tuple[dict, ...]:
         "bin": [((0, 0, 0), "resting on the bin floor"), ((0.6 * inner, -0.6 * inner, 0.01), "off-centre, inside"),
                 ((inner + 0.003, 0, 0), "against the inner wall, past the tolerance"),
                 ((0, -(inner + BIN_HALF) / 2, 0.02), "on the bin's wall"),
-                ((0, 0, 3 * CUBE_HALF), "6 cm above the bin floor"), ((0.1, 0.05, 0), "beside the bin")],
+                ((0, 0, 3 * CUBE_HALF), "6 cm above its resting place in the bin"), ((0.1, 0.05, 0), "beside the bin")],
         "plate": [((0, 0, 0), "centred on the plate"), ((0.6 * PLATE_RADIUS, 0.5 * PLATE_RADIUS, 0.004), "inside the disc"),
                   ((0.8 * PLATE_RADIUS, 0.8 * PLATE_RADIUS, 0), "inside the square, outside the disc"),
                   ((0, 0, 0.02), "2 cm above the plate"), ((0, PLATE_RADIUS + 0.01, 0), "beside the plate")],
