@@ -28,7 +28,7 @@
 # 4. how the policy trained on its demonstrations does, with intervals and episode returns;
 # 5. how to watch a rollout, as a video and in 3D.
 #
-# **Time:** about 1 min in full, under 30 s in fast mode (one evaluation episode; the tables are read from
+# **Time:** about 20 s (fast mode runs one evaluation episode instead of four; the tables are read from
 # `data/results/`). **Needs:** notebook 05's pipeline (collect, datasets) and notebooks 06-07 (train, evaluate).
 #
 # **In the paper:** the method is shown on LIBERO only. The `libero` package cannot run here (it downloads its
@@ -183,8 +183,7 @@ assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in c
 #
 # The same tokenizer quantises each normalised dimension into 256 bins, so a joint velocity comes back within
 # half a bin of itself (notebook 01's bound). The lift demonstration's nine dimensions over time: the arm joints
-# move together and smoothly, the fingers switch between open and closed, a binary dimension as LIBERO-mini's
-# suction was.
+# move together and smoothly, the fingers switch between open and closed, binary like LIBERO-mini's suction.
 
 # %%
 actions = recorded["dmc/lift_brick"]["actions"]
@@ -235,8 +234,8 @@ assert policy.cameras == ("front", "left", "wrist") and policy.normalizer.dim ==
 # **What it shows.** Neither policy reaches the expert on lift and place; reach nearly does. Regression leads
 # here, unlike on LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies repeat
 # their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the camera on the hand
-# raised reach from two layouts in three to over 90%; training three times as long raised TS-Mask's lift from 36%
-# to 58%. Most lift failures never raise the brick.
+# raised reach from two layouts in three to over 90%; training three times as long raised TS-Mask's lift from 36
+# and 20% to 58 and 44% (two seeds). Most lift failures never raise the brick.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
