@@ -259,7 +259,7 @@ print(f"layouts only regression solves: {pair['a_only']}, only TS-Mask: {pair['b
 for head, table in tables.items():
     lift = [f["best_reward"] for f in table["failures"]["dmc/lift_brick"]]
     print(f"{head}: {sum(b <= 0.01 for b in lift)} of {len(lift)} lift failures never raise the brick")
-assert pair["a_only"] + pair["b_only"] + pair["both"] + pair["neither"] == 3 * tables["TS-Mask"]["episodes_per_task"]
+assert pair["a_only"] + pair["b_only"] + pair["both"] + pair["neither"] == len(TASKS) * tables["TS-Mask"]["episodes_per_task"]
 
 # %% [markdown]
 # A few episodes here, on layouts of seed 123; one is kept for the next step.
