@@ -78,8 +78,8 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 # reach's floating target looks the same nearer and higher as farther and lower; from the side, depth is the
 # image's horizontal axis. A third camera rides on the hand (`wrist`): it shows where the brick lies relative to
 # the fingers, what a grasp must correct. The suite's default is the two fixed views; the shipped recipe records
-# all three (`configs/dmc_policy.json`). Rendering skips shadows, reflections and multisampling, for speed; the
-# reward reads the state. The course adds an instruction per task, a `proprio` vector, and a success test (Step 2).
+# all three (`configs/dmc_policy.json`). Rendering skips shadows, reflections and multisampling, for speed.
+# The course adds an instruction per task, a `proprio` vector, and a success test (Step 2).
 #
 # What a policy sees and does differs from LIBERO-mini: a property of the suite, `envs.interface(name)`,
 # which collection, training and evaluation read.
@@ -231,11 +231,12 @@ assert policy.cameras == ("front", "left", "wrist") and policy.normalizer.dim ==
 # layouts, 50 per task; its table is read here beside the regression baseline's (`configs/dmc_regression.json`: the
 # same demonstrations and steps), on the same layouts, and the two are paired layout by layout.
 #
-# **What it shows.** Neither policy reaches the expert on lift and place; reach nearly does. Regression leads
-# here, unlike on LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies repeat
-# their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the camera on the hand
-# raised reach from two layouts in three to over 90%; training three times as long raised TS-Mask's lift from 36
-# and 20% to 58 and 44% (two seeds). Most lift failures never raise the brick.
+# **What it shows.** Neither policy reaches the expert on lift and place. Regression leads, unlike on
+# LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies repeat their last
+# command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the hand camera raised reach from
+# two layouts in three to over 90%; longer training raised lift: TS-Mask's from 36 and 20% to 58 and 44% at
+# 15,000 (two seeds), regression's to 84% on both seeds at 30,000 (TS-Mask, one run: 62%). Most lift
+# failures never raise the brick.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
