@@ -235,8 +235,7 @@ assert policy.cameras == ("front", "left", "wrist") and policy.normalizer.dim ==
 # LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies repeat their last
 # command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the hand camera raised reach from
 # two layouts in three to over 90%; longer training raised lift: TS-Mask's from 36 and 20% to 58 and 44% at
-# 15,000 (two seeds), regression's to 84% on both seeds at 30,000 (TS-Mask, one run: 62%). Most lift
-# failures never raise the brick.
+# 15,000 (two seeds), regression's to 84% on both seeds at 30,000 (TS-Mask once: 62%, 80% executing 8 actions).
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),

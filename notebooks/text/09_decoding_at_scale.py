@@ -179,9 +179,9 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 
 # %% [markdown]
 # The model under-predicts more often than not: element-wise work and small convolutions are priced coarsely.
-# How close it comes also depends on the moment: a second run of the same command on the same machine was
-# within 30% at only 36 of the 48 points, most misses on two threads, because the constants and the passes are
-# timed minutes apart on a machine shared with other work. The AR / ReMask ratios moved much less.
+# How close it comes also depends on the moment: the constants and the passes are timed minutes apart, so on a
+# machine shared with other work the agreement changes from run to run, most on two threads, while the
+# AR / ReMask ratios change much less (RESULTS.md, "Decoding at scale", compares two runs).
 #
 # On one thread ReMask's advantage *shrinks* as the model grows: 2x at the course's size, 1.25x at the paper's
 # shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: about 4 FLOPs per
