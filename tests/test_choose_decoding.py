@@ -1,6 +1,7 @@
 """Choosing decoding settings on the validation layouts: the grid, the score, the choice, resuming."""
 
 import pytest
+import torch
 
 import tsmask_lite.experiments.choose_decoding as chooser
 from tsmask_lite.envs import list_tasks
@@ -76,3 +77,38 @@ def test_the_command_refuses_bad_values(tmp_path):
     for argv in (["--execute", "0"], ["--temperature", "-1"], ["--num-iters", "0"]):
         with pytest.raises(SystemExit):
             chooser.main(["--checkpoint", "x", *argv, "--runs", str(tmp_path / "r"), "--json", str(tmp_path / "o.json")])
+
+
+def test_the_written_checkpoint_is_what_a_retrain_with_the_chosen_setting_writes(tmp_path):
+    """Training reads no decoding setting but num_iters, so writing the chosen one into the header
+    gives the weights and decoding a run with it in its recipe gives."""
+    import hashlib
+
+    from tsmask_lite.pipeline.config import train_config_from_file
+    from tsmask_lite.pipeline.train import train
+    from tsmask_lite.utils.checkpoint import load_checkpoint
+
+    recipe = train_config_from_file("configs/policy.json")
+    short = {"data": "data/sample", "steps": 2, "warmup_steps": 1, "batch_size": 8, "val_episodes_per_task": 0,
+             "task_weights": "", "log_every": 1, "eval_every": 2, "checkpoint_every": 2, "threads": 1}
+    runs = {}
+    for execute in (2, 8):
+        out = tmp_path / f"execute_{execute}"
+        train(recipe.override(out=str(out), execute=execute, **short), progress=False)
+        runs[execute] = out / "policy.safetensors"
+    chosen = {**load_checkpoint(runs[2])[1]["decoding"], "execute": 8}
+    choice = {"checkpoint": str(runs[2]), "checkpoint_sha256": hashlib.sha256(runs[2].read_bytes()).hexdigest(),
+              "rows": [{"setting": chosen, "solved": 5, "of": 9}], "chosen": chosen, "command": "choose"}
+    written = chooser.write_chosen_decoding(choice, tmp_path / "chosen.safetensors")
+    (state, meta), (retrained, retrained_meta) = load_checkpoint(written), load_checkpoint(runs[8])
+    assert state.keys() == retrained.keys() and all(torch.equal(state[k], retrained[k]) for k in state)
+    assert meta["decoding"] == retrained_meta["decoding"] == chosen
+    assert meta["decoding_chosen_on_validation"]["trained_with"]["execute"] == 2
+    assert meta["decoding_chosen_on_validation"]["solved"] == 5
+    with pytest.raises(ValueError, match="num_iters 4 differs"):
+        chooser.write_chosen_decoding({**choice, "chosen": {**chosen, "num_iters": 4},
+                                       "rows": [{"setting": {**chosen, "num_iters": 4}, "solved": 1, "of": 9}]},
+                                      tmp_path / "x.safetensors")
+    runs[2].write_bytes(runs[8].read_bytes())
+    with pytest.raises(ValueError, match="changed since its decoding was chosen"):
+        chooser.write_chosen_decoding(choice, tmp_path / "y.safetensors")

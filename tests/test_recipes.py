@@ -62,13 +62,23 @@ def test_the_shipped_policy_header_is_configs_policy_json():
 
 
 def test_the_shipped_dmc_policy_header_is_configs_dmc_policy_json():
-    """The dmc checkpoint was trained by its recipe (the wrist-view recipe at 15,000 steps)."""
+    """The dmc checkpoint was trained by its recipe (the wrist-view recipe at 30,000 steps) with
+    execute 2, and carries the decoding chosen on validation afterwards (execute 8), the recipe's."""
     recipe = train_config_from_file(CONFIGS / "dmc_policy.json")
     _, meta = load_checkpoint(Path("data/checkpoints/dmc/policy.safetensors"))
     trained_with = TrainConfig.from_dict(meta["training"]["config"])
-    assert trained_with.override(out=recipe.out, threads=recipe.threads) == recipe
+    chosen = meta["decoding_chosen_on_validation"]
+    assert trained_with.decoding.execute == chosen["trained_with"]["execute"] == 2
+    assert trained_with.override(out=recipe.out, threads=recipe.threads, execute=meta["decoding"]["execute"]) == recipe
     assert meta["decoding"] == dataclasses.asdict(recipe.decoding)
-    assert (recipe.optim.steps, meta["vlm"]["cameras"]) == (15000, ["front", "left", "wrist"])
+    assert (recipe.optim.steps, recipe.decoding.execute, meta["vlm"]["cameras"]) == (30000, 8, ["front", "left", "wrist"])
+    assert (chosen["solved"], chosen["of"]) == (22, 30)
+
+
+def test_the_dmc_regression_recipe_is_the_shipped_policys_but_for_the_head():
+    policy, regression = (train_config_from_file(CONFIGS / f) for f in ("dmc_policy.json", "dmc_regression.json"))
+    assert regression.model.head == "regression" and regression.decoding.execute == 8
+    assert (regression.optim, regression.data, regression.seed) == (policy.optim, policy.data, policy.seed)
 
 
 def test_a_few_steps_of_the_recipe_write_the_shipped_header_parts(tmp_path):

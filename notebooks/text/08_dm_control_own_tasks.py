@@ -209,7 +209,8 @@ assert actions.shape[1] == 9 and (error <= bound + 1e-6).all()
 #
 # The recipe is `configs/dmc_policy.json`: the LIBERO-mini recipe's model and loss (2D masks, $\lambda = 0.5$,
 # layer-aligned Bridge Attention), with the three cameras, the suite's proprioception and actions, trained for
-# 15,000 steps (LIBERO-mini's policy: 7,500). Its header records how it was trained.
+# 30,000 steps (LIBERO-mini's policy: 7,500), executing 8 actions per chunk, chosen on validation after training.
+# Its header records both.
 
 # %%
 policy, meta = TSMaskPolicy.load(SHIPPED)
@@ -217,6 +218,7 @@ training = meta["training"]
 print(f"{training['steps']} steps of batch {training['config']['optim']['batch_size']} in "
       f"{training['wall_s'] / 60:.0f} min on {training['torch_threads']} threads, {training['train_episodes']} episodes")
 print("cameras", policy.cameras, f"at {policy.image_size} px; chunk T x D = {policy.T} x {policy.normalizer.dim}")
+print("decoding:", meta["decoding"], "| trained with:", meta["decoding_chosen_on_validation"]["trained_with"])
 log = [json.loads(line) for line in (SHIPPED.parent / "train_log.jsonl").read_text().splitlines()]
 fig, ax = plt.subplots(figsize=(6, 2.8))
 ax.plot([r["step"] for r in log if "mask_loss" in r], [r["mask_loss"] for r in log if "mask_loss" in r], color=CYCLE[0])
@@ -228,14 +230,14 @@ assert policy.cameras == ("front", "left", "wrist") and policy.normalizer.dim ==
 # ## Step 6 · Success, with intervals and returns
 #
 # `python -m tsmask_lite.evaluate --checkpoint data/checkpoints/dmc/policy.safetensors` evaluates on held-out
-# layouts, 50 per task; its table is read here beside the regression baseline's (`configs/dmc_regression.json`: the
-# same demonstrations and steps), on the same layouts, and the two are paired layout by layout.
+# layouts, 50 per task; its table is read here beside the regression baseline's (`configs/dmc_regression.json`:
+# same data and steps), on the same layouts, paired layout by layout.
 #
-# **What it shows.** Neither policy reaches the expert on lift and place. Regression leads, unlike on
-# LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies repeat their last
-# command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the hand camera raised reach from
-# two layouts in three to over 90%; longer training raised lift: TS-Mask's from 36 and 20% to 58 and 44% at
-# 15,000 (two seeds), regression's to 84% on both seeds at 30,000 (TS-Mask once: 62%, 80% executing 8 actions).
+# **What it shows.** Both policies pass the reach and lift targets; neither nears the expert on place.
+# Regression places more, unlike on LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made
+# both policies repeat their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the
+# hand camera raised reach from two layouts in three to over 90%; longer training raised TS-Mask's lift from 36%
+# (5,000 steps) to 58% (15,000) and 62% (30,000), and executing 8 actions instead of 2 to 80%.
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
@@ -330,7 +332,7 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
 #   return is reported beside it.
 # - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; both policies
-#   trained on its demonstrations stay far below it on lift and place (Step 6).
+#   trained on its demonstrations pass the reach and lift targets, far below it on place (Step 6).
 #
 # **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
 # decisions.

@@ -8,6 +8,7 @@ setting's score is the number of distinct validation episodes it solves ("of 170
 12 tasks). The chosen setting has the highest score; a tie goes to the higher rate on the 10-layout
 set, then to the earlier setting of the grid. Greedy decoding has no temperature, so it is run once.
 Each setting's two evaluations are kept in ``--runs DIR``; a killed run resumes from them.
+``--write-checkpoint OUT`` writes the checkpoint's weights with the chosen setting in its header.
 
     python -m tsmask_lite.experiments.choose_decoding --checkpoint CKPT --execute 1 2 4 \\
         --decode sample greedy --workers 2 --runs runs/choose --json OUT.json
@@ -26,6 +27,7 @@ from tsmask_lite.envs import list_tasks
 from tsmask_lite.pipeline.evaluate import evaluate, evaluation_seed, trained_tasks
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.utils.atomic import require_writable, write_json_atomic
+from tsmask_lite.utils.checkpoint import load_checkpoint, save_checkpoint
 
 VALIDATION_SEED = 1000
 VALIDATION_EPISODES = 10
@@ -101,6 +103,26 @@ def choose(checkpoint: Path, grid: list[dict], runs: Path, workers: int = 1, pro
             "rows": rows, "chosen": rows[best]["setting"]}
 
 
+def write_chosen_decoding(choice: dict, out: Path) -> Path:
+    """The chosen checkpoint's weights, with ``choice["chosen"]`` as its header's decoding, written to ``out``.
+
+    Training reads no decoding setting but ``num_iters`` (the unrolled loss and greedy validation
+    use it), so these are the weights a run of the same recipe with the chosen execute, temperature
+    and sampling would write; the header keeps the setting it was trained with and the choice."""
+    state, meta = load_checkpoint(choice["checkpoint"])
+    if hashlib.sha256(Path(choice["checkpoint"]).read_bytes()).hexdigest() != choice["checkpoint_sha256"]:
+        raise ValueError(f"checkpoint {choice['checkpoint']} changed since its decoding was chosen")
+    trained_with, chosen = meta["decoding"], choice["chosen"]
+    if chosen["num_iters"] != trained_with["num_iters"]:
+        raise ValueError(f"num_iters {chosen['num_iters']} differs from the {trained_with['num_iters']} the "
+                         "checkpoint was trained with (training reads it): train again with it instead")
+    best = next(row for row in choice["rows"] if row["setting"] == chosen)
+    meta["decoding"] = dict(chosen)
+    meta["decoding_chosen_on_validation"] = {"trained_with": trained_with, "solved": best["solved"],
+                                             "of": best["of"], "command": choice.get("command", "")}
+    return save_checkpoint(out, state, meta)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
     parser = argparse.ArgumentParser(prog="python -m tsmask_lite.experiments.choose_decoding", description=__doc__,
@@ -113,8 +135,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--runs", type=Path, required=True, help="keeps each setting's evaluations (resumes)")
     parser.add_argument("--json", type=Path, required=True)
+    parser.add_argument("--write-checkpoint", type=Path, default=None, metavar="OUT",
+                        help="write the checkpoint with the chosen setting as its header's decoding")
     args = parser.parse_args(argv)
-    require_writable(parser, [args.json], [args.runs])
+    require_writable(parser, [args.json, args.write_checkpoint], [args.runs])
     for flag in ("execute", "num_iters"):
         if any(v < 1 for v in getattr(args, flag) or []):
             parser.error(f"--{flag.replace('_', '-')} values must be at least 1")
@@ -131,6 +155,11 @@ def main(argv: list[str] | None = None) -> None:
     result["command"] = "python -m tsmask_lite.experiments.choose_decoding " + " ".join(
         sys.argv[1:] if argv is None else argv)
     write_json_atomic(args.json, result)
+    if args.write_checkpoint:
+        try:
+            print("written:", write_chosen_decoding(result, args.write_checkpoint))
+        except ValueError as exc:
+            parser.error(str(exc))
     for row in result["rows"]:
         print(f"{setting_name(row['setting']):>40}: {row['solved']} of {row['of']}")
     print("chosen:", result["chosen"])
