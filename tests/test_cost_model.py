@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -10,7 +11,17 @@ from torch import nn
 from tsmask_lite.experiments.bench import SHIPPED, main
 from tsmask_lite.experiments.scales import QWEN_SHAPES, SCALE_NAMES, crossover, random_observation, scale_model
 from tsmask_lite.pipeline.policy import TSMaskPolicy
-from tsmask_lite.utils.cost_model import GPU_SPECS, HostConstants, gpu_constants, profile
+from tsmask_lite.utils.cost_model import (
+    GPU_SPECS,
+    ROWS_MEASURED,
+    TINY_STEPS,
+    HostConstants,
+    gpu_constants,
+    host_benchmarks,
+    host_from_medians,
+    measure_host,
+    profile,
+)
 
 
 def test_profile_counts_a_linear_layers_flops_weight_bytes_and_calls():
@@ -33,6 +44,41 @@ def test_attention_flops_are_the_two_products():
     q, k, v = torch.randn(1, 2, 5, 8), torch.randn(1, 2, 7, 8), torch.randn(1, 2, 7, 8)
     counted = profile(lambda: nn.functional.scaled_dot_product_attention(q, k, v), [])
     assert counted.flops == 2 * 2 * 5 * 7 * (8 + 8)
+
+
+def test_an_einsum_is_a_product_of_its_contracted_indices():
+    x, rotation = torch.randn(2, 4, 10, 16), torch.randn(10, 16, 12)
+    (op,) = profile(lambda: torch.einsum("...nd,nde->...ne", x, rotation), []).per_op
+    assert (op.kind, op.name, op.flops, op.rows) == ("product", "einsum", 2 * 2 * 4 * 10 * 16 * 12, 2 * 4 * 10)
+    a, b = torch.randn(3, 5), torch.randn(5, 7)
+    (op,) = profile(lambda: torch.einsum("ij,jk", a, b), []).per_op          # implicit output "ik"
+    assert op.flops == 2 * 3 * 5 * 7
+
+
+def test_a_view_takes_the_view_price():
+    host = HostConstants(flop_rate=((1, 1e9),), conv_rate=1e9, bandwidth=1e9, element_s=0.0, op_overhead_s=2e-6,
+                         module_overhead_s=0.0, threads=1, view_overhead_s=0.5e-6)
+    x = torch.randn(4)
+    assert math.isclose(profile(lambda: x.view(2, 2), []).predict_s(host), 0.5e-6)
+    assert math.isclose(profile(lambda: x + x, []).predict_s(host), 2e-6)
+    assert math.isclose(profile(lambda: x.view(2, 2), []).overhead_s(replace(host, view_overhead_s=None)), 2e-6)
+
+
+def test_the_constants_come_from_the_benchmarks_times():
+    benchmarks = host_benchmarks(rows_measured=(1, 32), pool_bytes=8 << 20, bandwidth_shape=(64, 32))
+    assert set(benchmarks) == {"rows:1", "rows:32", "conv", "bandwidth", "element_wise", "ops", "views", "module"}
+    ops, views = (profile(benchmarks[n], []) for n in ("ops", "views"))
+    assert all(op.kind != "view" for op in ops.per_op) and [op.kind for op in views.per_op] == ["view"] * 2 * TINY_STEPS
+    medians = {"rows:1": 1.0, "rows:32": 4.0, "conv": 1.0, "bandwidth": 10.0, "element_wise": 8.0,
+               "ops": ops.ops * 1e-3, "views": 2 * TINY_STEPS * 0.5e-3, "module": 1.0}
+    host = host_from_medians(medians, threads=1)
+    assert host.flop_rate == ((1, 2 * 1024 * 1024 / 1e-3), (32, 2 * 32 * 1024 * 1024 / 4e-3))
+    assert math.isclose(host.bandwidth, 4 * 8192 * 4096 / 10e-3)
+    assert math.isclose(host.op_overhead_s, 1e-6) and math.isclose(host.view_overhead_s, 0.5e-6)
+    assert math.isclose(host.conv_rate, 8 * 2 * 16 ** 4 * 9 / 1e-3)                  # 8 convolutions per run
+    assert math.isclose(host.element_s, (8e-3 - 24e-6) / (24 * 65536), rel_tol=1e-3)  # less 24 operations' price
+    assert 0 < host.module_overhead_s < 1e-3 / 129                                    # 1 + 32 + 96 module calls
+    assert measure_host(1, repeats=1).flop_rate[-1][0] == ROWS_MEASURED[-1]
 
 
 def test_prediction_is_the_slower_of_arithmetic_and_weight_reads_plus_overheads():
@@ -99,6 +145,7 @@ def test_bench_scales_writes_one_row_per_scale_with_predictions(tmp_path):
         assert row[key] > 0
         for point in row["points"]:
             assert point["predicted_ms"][key] > 0 and point["profile"][key]["ops"] > 0
+            assert point["host"]["op_overhead_s"] > 0 and point["host"]["view_overhead_s"] >= 0
     assert {p["threads"] for p in row["points"]} == {1, torch.get_num_threads()}
     assert set(result["hosts"]) == {str(p["threads"]) for p in row["points"]}
     assert set(result["crossover"]) == {"factor", "cpu_measured", "gpu_predicted"}

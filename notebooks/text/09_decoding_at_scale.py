@@ -68,19 +68,21 @@ print(f"fast mode: {FAST}, torch threads: {torch.get_num_threads()}")
 # pays a fixed price for being an operation at all (dispatch, allocation); every `nn.Module` call adds Python of
 # its own. A matrix product's work is the slower of its arithmetic, $F$ FLOPs at rate $P$, and reading its $W$
 # bytes of weights at bandwidth $B$; a convolution's likewise, at its own rate $P_\text{conv}$; element-wise work
-# costs per element written, $E\,c_\text{elem}$. Summed over the operations $o$ of the pass, with $N_\text{ops}$
-# operations and $N_\text{modules}$ module calls in all:
+# costs per element written, $E\,c_\text{elem}$. Each operation's fixed price $c_\text{op}(o)$ is $c_\text{view}$
+# for a view (it writes nothing) and $c_\text{op}$ for any other. Summed over the operations $o$ of the pass, with
+# $N_\text{modules}$ module calls:
 #
 # $$ t_\text{pass} = \sum_{o\,\in\,\text{products}} \max\!\Big(\frac{F_o}{P(m_o)}, \frac{W_o}{B}\Big)
 #    + \sum_{o\,\in\,\text{convolutions}} \max\!\Big(\frac{F_o}{P_\text{conv}}, \frac{W_o}{B}\Big)
-#    + \sum_{o\,\in\,\text{others}} E_o\,c_\text{elem} + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
+#    + \sum_{o\,\in\,\text{others}} E_o\,c_\text{elem} + \sum_o c_\text{op}(o) + N_\text{modules}\,c_\text{module} $$
 #
 # A product with few rows $m$ (a pass over 32 tokens has 32) runs below the peak rate, so $P$ depends on $m$.
 # Whichever term of the max is larger names the regime: *bandwidth-bound* when reading the weights takes longer,
 # *compute-bound* when the arithmetic does. What decides is the *arithmetic intensity*, FLOPs per byte read. A
 # float32 weight is 4 bytes and each token does 2 FLOPs with it, so a one-token pass does 0.5 FLOPs per byte and a
 # 32-token pass 16. A machine whose balance $P / B$ is $k$ FLOPs per byte is bandwidth-bound at intensities below
-# $k$ and compute-bound above it. `measure_host` measures the constants on your machine.
+# $k$ and compute-bound above it. `measure_host` measures the constants on your machine (its products read their
+# weights from a pool larger than the caches, as a model's come from memory).
 
 # %%
 host = measure_host(threads=1, repeats=20)         # about 3 s; the same in fast mode (fewer repeats are too noisy)
@@ -88,7 +90,7 @@ rows = np.array([m for m, _ in host.flop_rate])
 rates = np.array([r for _, r in host.flop_rate]) / 1e9
 print(f"bandwidth {host.bandwidth / 1e9:.1f} GB/s, conv {host.conv_rate / 1e9:.1f} GFLOP/s, "
       f"{host.element_s * 1e9:.2f} ns per element, {host.op_overhead_s * 1e6:.1f} us per operation, "
-      f"{host.module_overhead_s * 1e6:.1f} us per module call")
+      f"{host.view_overhead_s * 1e6:.2f} us per view, {host.module_overhead_s * 1e6:.1f} us per module call")
 print(f"balance: {host.rate(1024) / host.bandwidth:.1f} FLOPs per byte at the peak rate, "
       f"{host.rate(32) / host.bandwidth:.1f} at 32 rows")
 fig, ax = plt.subplots(figsize=(5, 3))
@@ -120,7 +122,7 @@ with torch.inference_mode():
 print(f"{'decoder':14s} {'ops':>6s} {'modules':>8s} {'MFLOP':>7s} {'measured ms':>12s} {'predicted ms':>13s} "
       f"{'overhead share':>15s}")
 for name, p in counts.items():
-    overhead = p.ops * host.op_overhead_s + p.module_calls * host.module_overhead_s
+    overhead = p.overhead_s(host)
     print(f"{name:14s} {p.ops:6d} {p.module_calls:8d} {p.flops / 1e6:7.1f} {timed[name]['median']:12.2f} "
           f"{1e3 * p.predict_s(host):13.2f} {overhead / p.predict_s(host):15.0%}")
 assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token passes against 7 full ones
@@ -128,7 +130,7 @@ assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token
 # %% [markdown]
 # At width 64 a pass's arithmetic takes microseconds; its hundreds of operations take milliseconds. So ReMask's
 # passes over 32 tokens cost about as much as one-token passes. The autoregressive head runs about 3 times as
-# many operations as ReMask, and takes about 2 times as long, not 3. The gap between 3 and 2: ReMask's operations
+# many operations as ReMask, and takes 1.4-2 times as long on the reference machine, not 3. The gap between 3 and 2: ReMask's operations
 # work on 32-token tensors (a softmax and arg-max over 256 bins for each), so each costs more than a one-token one.
 #
 # ## Step 3 · From the course's size to the paper's
@@ -178,12 +180,12 @@ plt.show()
 assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5b"
 
 # %% [markdown]
-# The model under-predicts more often than not: element-wise work and small convolutions are priced coarsely.
-# How close it comes also depends on the moment: the constants and the passes are timed minutes apart, so on a
-# machine shared with other work the agreement changes from run to run, most on two threads, while the
-# AR / ReMask ratios change much less (RESULTS.md, "Decoding at scale", compares two runs).
+# The constants behind each point were measured in the same rounds as its passes: on a shared machine they drift
+# within minutes. What the model misses most is the autoregressive head's one-token passes at the two smallest
+# sizes, over-predicted: it prices every operation but a view at one average, and those passes are made of
+# cheaper ones than the average (RESULTS.md, "Decoding at scale", compares three runs).
 #
-# On one thread ReMask's advantage *shrinks* as the model grows: 2x at the course's size, 1.25x at the paper's
+# On one thread ReMask's advantage is small at every size: 1.2-1.4x on the reference machine, 1.3x at the paper's
 # shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: about 4 FLOPs per
 # byte on one thread (3 at 32 rows; the JSON's `hosts`, yours printed in Step 1). A 32-token pass does 16, so
 # there it is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it
@@ -215,8 +217,8 @@ assert all(p.predict_s(c) > 0 for p in counts.values() for c in gpus.values())
 # conditioning keys and values are computed once per chunk) in under 0.1 ms, but it runs about 1,000 operations.
 # Even at 1 us each, they cost more than the reads. So the predicted ratio stays near the ratio of operation counts,
 # about 3x, eager or graphed. The 3x line is the advantage the course set as its target (RESULTS.md, "Speed");
-# `crossover` above reads it at batch 1: no scale reaches it on this CPU, and the GPU prediction sits at it
-# (just above with a replayed graph, just below eager) from the course's size to the paper's. The ratio could
+# `crossover` above reads it at batch 1: no scale reaches it on this CPU, and the GPU prediction comes close to it
+# at every size (2.7-3.0x on the reference machine), just past it only at the paper's shape with a replayed graph. The ratio could
 # approach 32 / 7 (the shared VLM pass keeps it below) only if a pass cost no more than its weight reads: fused
 # kernels, not only a bigger model.
 #
@@ -243,9 +245,9 @@ assert result.status in ("correct", "not attempted yet"), result.message
 #
 # - A pass costs its arithmetic or its weight reads, whichever is slower, plus a fixed price per operation and per
 #   module call; micro-benchmarks measure the constants on your machine.
-# - At the course's size the fixed prices are nearly all of it, so ReMask's advantage over autoregressive decoding
-#   follows the operation counts: 1.6-2x measured.
-# - On a CPU the advantage shrinks with size: a 32-token pass is bound by arithmetic, so it costs several
+# - At the course's size the fixed prices are most of it, so ReMask's advantage over autoregressive decoding
+#   follows the operation counts: 1.4-2x measured.
+# - On a CPU the advantage stays small at every size: a 32-token pass is bound by arithmetic, so it costs several
 #   one-token passes.
 # - On a GPU a 32-token pass costs what one token costs. The model predicts about 3x, held there by the number of
 #   operations per pass. The paper's argument needs passes that cost no more than their weight reads.

@@ -577,7 +577,8 @@ def check_product_ms(product_ms: Callable[..., float]) -> CheckResult:
 
     host, probes = _product_probes()
     for flops, weights, rows, label in probes:
-        want = 1e3 * (PassProfile(flops, weights, 0, 0, [("product", flops, weights, rows, 0.0)]).predict_s(host))
+        product = PassProfile(flops, weights, 1, 0, [("product", flops, weights, rows, 0.0)])
+        want = 1e3 * (product.predict_s(host) - product.overhead_s(host))
         got, failed = _attempt(product_ms, (flops, weights, rows, host), f"product_ms ({label})")
         if failed:
             return failed

@@ -36,7 +36,7 @@ from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.hf_backbone import HFCausalLMBackbone, encoder_options
 from tsmask_lite.model import TSMaskModel
-from tsmask_lite.utils.cost_model import GPU_SPECS, HostConstants, gpu_constants, measure_host, profile
+from tsmask_lite.utils.cost_model import GPU_SPECS, gpu_constants, host_benchmarks, host_from_medians, profile
 from tsmask_lite.utils.runtime import layers_op_by_op
 from tsmask_lite.utils.timing import interleaved_median_ms
 from tsmask_lite.vlm import VLMConfig
@@ -131,34 +131,39 @@ def decoders(model: TSMaskModel, num_iters: int) -> tuple[dict[str, Callable[[to
 
 
 def bench_scale(name: str, course: TSMaskModel, num_iters: int, batches: tuple[int, ...], threads: tuple[int, ...],
-                repeats: int, hosts: dict[int, HostConstants]) -> dict:
-    """One row of ``scales``: parameters, and per (batch, threads) the three medians in ms with the
-    cost model's prediction from ``hosts`` (measured constants per thread count); per batch the
-    prediction for each GPU of ``GPU_SPECS``; the flat keys are the first batch and thread count's."""
+                repeats: int, benchmarks: dict[str, Callable[[], None]]) -> dict:
+    """One row of ``scales``: parameters, and per (batch, threads) the three medians in ms beside the
+    cost model's prediction, from constants measured by ``benchmarks`` (``cost_model.host_benchmarks``)
+    in the same interleaved rounds as the passes; per batch the prediction for each GPU of
+    ``GPU_SPECS`` (driven by the first thread count's host); the flat keys are the first batch and
+    thread count's."""
     model = scale_model(name, course)
     fns, modules = decoders(model, num_iters)
     total = _params(model)
     row: dict = {"name": name, "params": total, "params_non_embedding": total - _embedding_params(model),
                  "backbone_params": _params(model.backbone), "expert_params": _params(model.expert),
                  "num_iters": num_iters, "T": model.T, "D": model.D, "points": [], "gpu_predicted": {}}
-    gpus = {gpu: gpu_constants(gpu, hosts[threads[0]]) for gpu in GPU_SPECS}
     for batch in batches:
         obs = random_observation(model.backbone.config, batch)
         profiles = {key: profile(lambda fn=fn, obs=obs: fn(obs), modules) for key, fn in fns.items()}
-        for gpu, constants in gpus.items():
-            predicted = {key: 1e3 * p.predict_s(constants) for key, p in profiles.items()}
-            row["gpu_predicted"].setdefault(gpu, []).append(
-                {"batch": batch, **predicted, "ar_vs_remask": predicted["ar_ms"] / predicted["remask_ms"]})
         for n in threads:
             calls = {key: lambda fn=fn, obs=obs: fn(obs) for key, fn in fns.items()}
             with torch.inference_mode():
-                timed = interleaved_median_ms(calls, repeats, 1, n)
-            point = {"batch": batch, "threads": n, **{key: stats["median"] for key, stats in timed.items()},
-                     "profile": {key: p.summary() for key, p in profiles.items()},
-                     "predicted_ms": {key: 1e3 * p.predict_s(hosts[n]) for key, p in profiles.items()}}
+                timed = interleaved_median_ms({**calls, **{f"host:{k}": fn for k, fn in benchmarks.items()}},
+                                              repeats, 1, n)
+            host = host_from_medians({k: timed[f"host:{k}"]["median"] for k in benchmarks}, n)
+            point = {"batch": batch, "threads": n, **{key: timed[key]["median"] for key in fns},
+                     "profile": {key: p.summary() for key, p in profiles.items()}, "host": host.to_dict(),
+                     "predicted_ms": {key: 1e3 * p.predict_s(host) for key, p in profiles.items()}}
             point["ar_vs_remask"] = point["ar_ms"] / point["remask_ms"]
             point["prediction_error"] = {key: point["predicted_ms"][key] / point[key] - 1 for key in fns}
             row["points"].append(point)
+            if n != threads[0]:
+                continue
+            for gpu in GPU_SPECS:
+                predicted = {key: 1e3 * p.predict_s(gpu_constants(gpu, host)) for key, p in profiles.items()}
+                row["gpu_predicted"].setdefault(gpu, []).append(
+                    {"batch": batch, **predicted, "ar_vs_remask": predicted["ar_ms"] / predicted["remask_ms"]})
     row.update({key: row["points"][0][key] for key in fns})       # the flat keys: first batch, first thread count
     return row
 
@@ -180,13 +185,15 @@ def crossover(rows: list[dict], factor: float = 3.0) -> dict:
 
 
 def run_scales(course: TSMaskModel, names: list[str], num_iters: int, batches: tuple[int, ...] = (1, 10),
-               threads: tuple[int, ...] = (1,), repeats: int = 5, host_repeats: int = 20) -> dict:
-    """Measure the cost model's constants for each thread count, then every scale of ``names``."""
+               threads: tuple[int, ...] = (1,), repeats: int = 5) -> dict:
+    """Every scale of ``names``, timed and predicted; ``hosts``: the constants measured beside the
+    first scale's first batch, per thread count."""
     unknown = [n for n in names if n not in SCALE_NAMES]
     if unknown:
         raise ValueError(f"unknown scale(s) {', '.join(unknown)}; known: {', '.join(SCALE_NAMES)}")
-    hosts = {n: measure_host(n, host_repeats) for n in threads}
+    benchmarks = host_benchmarks()
     with layers_op_by_op():                               # so the counter sees each operation it times
-        rows = [bench_scale(name, course, num_iters, batches, threads, repeats, hosts) for name in names]
-    return {"scales": rows, "hosts": {str(n): h.to_dict() for n, h in hosts.items()},
+        rows = [bench_scale(name, course, num_iters, batches, threads, repeats, benchmarks) for name in names]
+    hosts = {str(p["threads"]): p["host"] for p in rows[0]["points"] if p["batch"] == batches[0]}
+    return {"scales": rows, "hosts": hosts,
             "gpu_specs": GPU_SPECS, "crossover": crossover(rows)}

@@ -5,20 +5,27 @@ a convolution) or its elements' share (element-wise work and reductions), plus a
 being an operation at all (dispatch, allocation); each ``nn.Module`` call adds a fixed Python overhead:
 
 $$ t_\text{pass} = \sum_{o\,\in\,\text{products}} \max\!\Big(\frac{F_o}{P(m_o)}, \frac{W_o}{B}\Big)
-   + \sum_{o\,\in\,\text{others}} E_o\,c_\text{elem} + N_\text{ops}\,c_\text{op} + N_\text{modules}\,c_\text{module} $$
+   + \sum_{o\,\in\,\text{others}} E_o\,c_\text{elem} + \sum_o c_{\text{op}}(o) + N_\text{modules}\,c_\text{module} $$
 
 with $F_o$ the operation's floating-point operations, $W_o$ the bytes of the parameters it reads,
 $m_o$ its row count (a pass over 32 tokens has 32: a product with few rows runs well below the
 peak rate, so the rate $P(m)$ is interpolated in $\log m$ between measured points), $B$ the
 memory bandwidth and $E_o$ the elements an element-wise operation writes (views write none).
-Convolutions take their own rate $P_\text{conv}$ (few channels: far below a product's). The
-constants are measured by micro-benchmarks (``measure_host``): m x 1024 by 1024 x 1024 products for
-$P(m)$, m from 1 to 1024; a 16-channel 3 x 3 convolution of stride 2 on a 32 x 32 map, the course
-encoder's shape, for $P_\text{conv}$; a matrix-vector product over a matrix larger than the caches for $B$
-(what a one-token pass does to its weights); GELU, add and softmax over 65,536 numbers for
-$c_\text{elem}$; a loop of small functional operations for $c_\text{op}$; and a stack of tiny
-layers for $c_\text{module}$ (its time less its operations' share). ``profile`` counts all of it for
-any callable by running it once under a ``TorchDispatchMode``.
+Convolutions take their own rate $P_\text{conv}$ (few channels: far below a product's); an einsum is
+a product. $c_\text{op}(o)$ is the fixed price of being an operation: $c_\text{view}$ for a view,
+$c_\text{op}$ for any other. The constants are measured by micro-benchmarks (``host_benchmarks``):
+m x 1024 by 1024 x 1024 products for $P(m)$, m from 1 to 1024, each on the next of a pool of weight
+matrices larger than the caches (a model's weights come from memory, not from a cache a repeated
+product keeps warm); a 16-channel 3 x 3 convolution of stride 2 on a 32 x 32 map, the course
+encoder's shape, for $P_\text{conv}$; a matrix-vector product over a matrix larger than the caches for
+$B$ (what a one-token pass does to its weights); GELU, add and softmax over 65,536 numbers for
+$c_\text{elem}$ (these two repeated on inputs in cache, as a pass's activations are); a loop of
+linear, layer norm, GELU and add calls on tiny tensors, the kinds a layer is made of, for
+$c_\text{op}$, and a loop of views for $c_\text{view}$; and a stack of tiny layers for
+$c_\text{module}$ (its time less its operations'). The
+constants drift by up to 2x within minutes on a shared machine, so the scale bench measures them in
+the same interleaved rounds as the passes they price. ``profile`` counts all of it for any callable
+by running it once under a ``TorchDispatchMode``.
 
 At the course's size a pass is almost all overhead, so a pass over 32 tokens costs about twice a
 one-token pass, not 32 times. The paper's speed argument (Sec. "Training and Inference") is that on a
@@ -30,16 +37,18 @@ outweigh the weight reads (notebook 09).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from typing import NamedTuple
 
 import torch
 from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
 
-from tsmask_lite.utils.timing import median_ms
+from tsmask_lite.utils.timing import interleaved_median_ms
 
 
 @dataclass(frozen=True)
@@ -47,16 +56,22 @@ class HostConstants:
     """The constants of the cost model for one thread count (the module docstring's equation)."""
 
     flop_rate: tuple[tuple[int, float], ...]   # (rows m, FLOP/s) of m x 1024 by 1024 x 1024 float32 products
+    #                                            whose weights come from memory
     conv_rate: float           # FLOP/s of a 16-channel 3 x 3, stride-2 convolution of a 32 x 32 map
     bandwidth: float           # bytes/s of weight reads (a matrix-vector product over a large matrix)
     element_s: float           # seconds per element written by element-wise work
     op_overhead_s: float       # seconds per aten operation on tiny tensors
     module_overhead_s: float   # seconds per nn.Module call beyond its operations
     threads: int
+    view_overhead_s: float | None = None     # seconds per view (None: op_overhead_s)
 
     def to_dict(self) -> dict:
         """Plain dict."""
         return asdict(self)
+
+    def overhead(self, kind: str) -> float:
+        """Seconds of fixed price for one operation of ``kind`` (a view's, or any other's)."""
+        return self.view_overhead_s if kind == "view" and self.view_overhead_s is not None else self.op_overhead_s
 
     def rate(self, rows: float) -> float:
         """FLOP/s of a product with ``rows`` rows: linear in log(rows) between the measured points."""
@@ -69,28 +84,44 @@ class HostConstants:
         return points[-1][1]
 
 
+class OpCount(NamedTuple):
+    """One operation as ``profile`` counted it."""
+
+    kind: str              # "product", "conv", "view" or "other"
+    flops: float
+    weight_bytes: float
+    rows: float
+    elements: float        # elements written (element-wise work)
+    name: str = ""         # the aten operation (``linear``, ``add``, ...)
+
+
 @dataclass
 class PassProfile:
     """What ``profile`` counted for one call: total FLOPs, parameter bytes read, operations, module
-    calls, and per operation (kind, FLOPs, weight bytes, rows, elements written) for the sum."""
+    calls, and per operation an ``OpCount`` (or a tuple of its fields) for the sum."""
 
     flops: float
     weight_bytes: float
     ops: int
     module_calls: int
-    per_op: list[tuple[str, float, float, float, float]]
+    per_op: list[OpCount]
+
+    def overhead_s(self, host: HostConstants) -> float:
+        """The fixed prices alone: every operation's and every module call's."""
+        ops = [OpCount(*op) for op in self.per_op]
+        return sum(host.overhead(op.kind) for op in ops) + self.module_calls * host.module_overhead_s
 
     def predict_s(self, host: HostConstants) -> float:
         """Predicted seconds on ``host`` (the module docstring's equation)."""
         work = 0.0
-        for kind, flops, weight, rows, elements in self.per_op:
-            if kind == "product":
-                work += max(flops / host.rate(rows), weight / host.bandwidth)
-            elif kind == "conv":
-                work += max(flops / host.conv_rate, weight / host.bandwidth)
+        for op in (OpCount(*op) for op in self.per_op):
+            if op.kind == "product":
+                work += max(op.flops / host.rate(op.rows), op.weight_bytes / host.bandwidth)
+            elif op.kind == "conv":
+                work += max(op.flops / host.conv_rate, op.weight_bytes / host.bandwidth)
             else:
-                work += elements * host.element_s
-        return work + self.ops * host.op_overhead_s + self.module_calls * host.module_overhead_s
+                work += op.elements * host.element_s
+        return work + self.overhead_s(host)
 
     def summary(self) -> dict:
         """The totals, JSON-ready."""
@@ -104,13 +135,30 @@ def _attention_flops(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> float
     return 2.0 * math.prod(batch) * lq * k.shape[-2] * (e + v.shape[-1])
 
 
+def _einsum_flops(equation: str, operands: list[torch.Tensor], out: torch.Tensor) -> float:
+    """2 x the output's elements x the sizes of the contracted indices (those not in the output)."""
+    inputs, _, output = equation.replace(" ", "").partition("->")
+    sizes: dict[str, int] = {}
+    for spec, operand in zip(inputs.split(","), operands):
+        before, ellipsis, after = spec.partition("...")
+        sizes.update(zip(before, operand.shape))
+        if ellipsis:
+            sizes.update(zip(after, operand.shape[operand.dim() - len(after):]))
+    if not output:                                      # implicit output: the indices seen once, sorted
+        letters = inputs.replace(",", "").replace(".", "")
+        output = "".join(sorted(c for c in set(letters) if letters.count(c) == 1))
+    return 2.0 * out.numel() * math.prod(size for index, size in sizes.items() if index not in output)
+
+
 def _flops(func, args: tuple, kwargs: dict, out) -> tuple[str, float, float]:
     """Kind ("product", "conv" or "other"), FLOPs and row count of one aten operation: torch's
     formulas where it has one (mm, addmm, bmm), and the composite operations that inference mode
-    keeps whole (linear, matmul, conv2d, scaled dot-product attention, the fused transformer
+    keeps whole (linear, matmul, einsum, conv2d, scaled dot-product attention, the fused transformer
     encoder layer); element-wise work and reductions are "other", with no FLOPs counted."""
     packet = func._overloadpacket
     name = packet.__name__
+    if name == "einsum":
+        return "product", _einsum_flops(args[0], list(args[1]), out), out.numel() / max(out.shape[-1], 1)
     if name in ("linear", "matmul"):
         rows = out.numel() / out.shape[-1]
         return "product", 2.0 * rows * out.shape[-1] * args[0].shape[-1], rows
@@ -143,7 +191,7 @@ class _Counter(TorchDispatchMode):
     def __init__(self, parameter_storages: set[int]) -> None:
         super().__init__()
         self.parameter_storages = parameter_storages
-        self.per_op: list[tuple[str, float, float, float, float]] = []
+        self.per_op: list[OpCount] = []
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
@@ -159,9 +207,11 @@ class _Counter(TorchDispatchMode):
         if func._overloadpacket.__name__ == "embedding":
             weight = out.numel() * out.element_size()
         elements = 0.0
-        if kind == "other" and isinstance(out, torch.Tensor) and not _is_view(func):
+        if kind == "other" and _is_view(func):
+            kind = "view"
+        elif kind == "other" and isinstance(out, torch.Tensor):
             elements = float(out.numel())
-        self.per_op.append((kind, flops, weight, rows, elements))
+        self.per_op.append(OpCount(kind, flops, weight, rows, elements, func._overloadpacket.__name__))
         return out
 
 
@@ -191,57 +241,91 @@ def _tiny_layers(width: int = 16, depth: int = 32) -> nn.Module:
                            for _ in range(depth)]).eval()
 
 
-def measure_host(threads: int, repeats: int = 20, rows_measured: tuple[int, ...] = (1, 4, 16, 32, 64, 256, 1024),
-                 bandwidth_shape: tuple[int, int] = (8192, 4096)) -> HostConstants:
-    """Measure the constants on this machine at ``threads`` threads (medians over ``repeats``).
+ROWS_MEASURED = (1, 4, 16, 32, 64, 256, 1024)
+TINY_STEPS = 32
+WARM_REPEATS = 8      # a convolution and element-wise work run on inputs in cache, as in a pass
 
-    ``bandwidth_shape``: the float32 matrix read by the matrix-vector product (128 MiB by default,
-    larger than any CPU cache, so it is read from memory each time)."""
+
+def host_benchmarks(rows_measured: tuple[int, ...] = ROWS_MEASURED, pool_bytes: int = 128 << 20,
+                    bandwidth_shape: tuple[int, int] = (8192, 4096)) -> dict[str, Callable[[], None]]:
+    """The micro-benchmarks of the module docstring, by name (``host_from_medians`` reads their times).
+
+    ``pool_bytes``: the float32 1024 x 1024 weight matrices the products cycle through (128 MiB by
+    default, larger than any CPU cache); ``bandwidth_shape``: the matrix the matrix-vector product
+    reads (128 MiB by default)."""
     g = torch.Generator().manual_seed(0)
-    b = torch.randn(1024, 1024, generator=g)
-    rates = []
+    pool = itertools.cycle([torch.randn(1024, 1024, generator=g) for _ in range(max(1, pool_bytes // (4 << 20)))])
+    benchmarks: dict[str, Callable[[], None]] = {}
     for rows in rows_measured:
         a = torch.randn(rows, 1024, generator=g)
-        ms = median_ms(lambda a=a: nn.functional.linear(a, b), repeats, 3, threads)["median"]
-        rates.append((rows, 2.0 * rows * 1024 * 1024 / (ms / 1e3)))
-    image = torch.randn(1, 16, 32, 32, generator=g)
-    kernel = torch.randn(16, 16, 3, 3, generator=g)
-    conv_ms = median_ms(lambda: nn.functional.conv2d(image, kernel, stride=2, padding=1), repeats, 3, threads)["median"]
-    w = torch.randn(*bandwidth_shape, generator=g)
-    v = torch.randn(bandwidth_shape[1], generator=g)
-    matvec_ms = median_ms(lambda: w @ v, repeats, 3, threads)["median"]
+        benchmarks[f"rows:{rows}"] = lambda a=a: nn.functional.linear(a, next(pool))
+    image, kernel = torch.randn(1, 16, 32, 32, generator=g), torch.randn(16, 16, 3, 3, generator=g)
+
+    def convolutions() -> None:
+        for _ in range(WARM_REPEATS):
+            nn.functional.conv2d(image, kernel, stride=2, padding=1)
+
+    w, v = torch.randn(*bandwidth_shape, generator=g), torch.randn(bandwidth_shape[1], generator=g)
+    benchmarks["bandwidth"] = lambda: w @ v
     numbers = torch.randn(256, 256, generator=g)
 
     def element_wise() -> None:
-        nn.functional.gelu(numbers)
-        numbers + numbers
-        numbers.softmax(-1)
+        for _ in range(WARM_REPEATS):
+            nn.functional.gelu(numbers)
+            numbers + numbers
+            numbers.softmax(-1)
 
     x, small_w, small_b = torch.randn(1, 16, generator=g), torch.randn(16, 16, generator=g), torch.randn(16, generator=g)
 
-    def small_ops() -> None:           # the kinds of operation a pass is made of, on tiny tensors
-        with torch.inference_mode():
-            y = x
-            for _ in range(32):
-                y = nn.functional.linear(y, small_w, small_b)
-                y = nn.functional.gelu(nn.functional.layer_norm(y, (16,), small_b, small_b))
-                y = (y + x).view(1, 16)
+    def small_ops() -> None:           # the kinds of operation a layer is made of
+        y = x
+        for _ in range(TINY_STEPS):
+            y = nn.functional.linear(y, small_w, small_b)
+            y = nn.functional.gelu(nn.functional.layer_norm(y, (16,), small_b, small_b)) + x
+
+    def views() -> None:
+        y = x
+        for _ in range(TINY_STEPS):
+            y = y.view(16).unsqueeze(0)
 
     tiny = _tiny_layers()
+    benchmarks.update({"conv": convolutions, "element_wise": element_wise, "ops": small_ops, "views": views,
+                       "module": lambda: tiny(x)})
+    return {name: _in_inference_mode(fn) for name, fn in benchmarks.items()}
 
-    def tiny_layers() -> None:
+
+def _in_inference_mode(fn: Callable[[], object]) -> Callable[[], None]:
+    def run() -> None:
         with torch.inference_mode():
-            tiny(x)
+            fn()
+    return run
 
-    op_s = median_ms(small_ops, repeats, 3, threads)["median"] / 1e3 / profile(small_ops, []).ops
-    element_s = max(0.0, median_ms(element_wise, repeats, 3, threads)["median"] / 1e3 - 3 * op_s) / (3 * numbers.numel())
-    layers = profile(tiny_layers, [tiny])
-    layers_s = median_ms(tiny_layers, repeats, 3, threads)["median"] / 1e3
-    return HostConstants(flop_rate=tuple(rates), conv_rate=2.0 * image.numel() / 4 * kernel[0].numel() / (conv_ms / 1e3),
-                         bandwidth=w.numel() * w.element_size() / (matvec_ms / 1e3), element_s=element_s,
-                         op_overhead_s=op_s,
-                         module_overhead_s=max(0.0, layers_s - layers.ops * op_s) / layers.module_calls,
-                         threads=threads)
+
+def host_from_medians(medians_ms: dict[str, float], threads: int,
+                      bandwidth_shape: tuple[int, int] = (8192, 4096)) -> HostConstants:
+    """The constants from the medians (ms) of ``host_benchmarks()``'s runs."""
+    seconds = {name: ms / 1e3 for name, ms in medians_ms.items()}
+    rates = tuple((int(name.split(":")[1]), 2.0 * int(name.split(":")[1]) * 1024 * 1024 / t)
+                  for name, t in seconds.items() if name.startswith("rows:"))
+    benchmarks = host_benchmarks(rows_measured=(), pool_bytes=0, bandwidth_shape=(1, 1))
+    counted = {name: profile(benchmarks[name], []) for name in ("ops", "views", "element_wise")}
+    host = HostConstants(flop_rate=tuple(sorted(rates)),
+                         conv_rate=WARM_REPEATS * 2.0 * 16 * 16 * 16 * 16 * 9 / seconds["conv"],
+                         bandwidth=4.0 * bandwidth_shape[0] * bandwidth_shape[1] / seconds["bandwidth"],
+                         element_s=0.0, op_overhead_s=seconds["ops"] / counted["ops"].ops, module_overhead_s=0.0,
+                         threads=threads, view_overhead_s=seconds["views"] / counted["views"].ops)
+    elements = sum(op.elements for op in counted["element_wise"].per_op)
+    host = replace(host, element_s=max(0.0, seconds["element_wise"] - counted["element_wise"].overhead_s(host)) / elements)
+    tiny = _tiny_layers()
+    layers = profile(lambda: tiny(torch.zeros(1, 16)), [tiny])
+    return replace(host, module_overhead_s=max(0.0, seconds["module"] - layers.predict_s(host)) / layers.module_calls)
+
+
+def measure_host(threads: int, repeats: int = 20) -> HostConstants:
+    """Measure the constants on this machine at ``threads`` threads (medians over ``repeats``
+    interleaved rounds of ``host_benchmarks``)."""
+    medians = interleaved_median_ms(host_benchmarks(), repeats, 3, threads)
+    return host_from_medians({name: stats["median"] for name, stats in medians.items()}, threads)
 
 
 # A GPU's data-sheet constants (not measured here): float32 without tensor cores (PyTorch's default
