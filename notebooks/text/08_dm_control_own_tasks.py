@@ -28,8 +28,7 @@
 # 4. how the policy trained on its demonstrations does, with intervals and episode returns;
 # 5. how to watch a rollout, as a video and in 3D.
 #
-# **Time:** about 20 s (fast mode runs one evaluation episode instead of four; the tables are read from
-# `data/results/`). **Needs:** notebook 05's pipeline (collect, datasets) and notebooks 06-07 (train, evaluate).
+# **Time:** about 20 s (fast mode: one evaluation episode instead of four; tables come from `data/results/`). **Needs:** notebook 05's pipeline (collect, datasets) and notebooks 06-07 (train, evaluate).
 #
 # **In the paper:** the method is shown on LIBERO only. The `libero` package cannot run here (it downloads its
 # scene assets at run time), so dm_control's suite is the course's second, independent benchmark. The code:
@@ -78,7 +77,7 @@ print(f"MUJOCO_GL={MUJOCO_GL}, fast mode: {FAST}, tasks: {TASKS}")
 # reach's floating target looks the same nearer and higher as farther and lower; from the side, depth is the
 # image's horizontal axis. A third camera rides on the hand (`wrist`): it shows where the brick lies relative to
 # the fingers, what a grasp must correct. The suite's default is the two fixed views; the shipped recipe records
-# all three (`configs/dmc_policy.json`). Rendering skips shadows, reflections and multisampling, for speed.
+# all three (`configs/dmc_policy.json`).
 # The course adds an instruction per task, a `proprio` vector, and a success test (Step 2).
 #
 # What a policy sees and does differs from LIBERO-mini: a property of the suite, `envs.interface(name)`,
@@ -114,7 +113,7 @@ assert spec.shape == (9,) and interface(TASKS[0]).cameras == ("front", "left")  
 # dm_control gives a reward in [0, 1] at every step and no success test. The course defines one:
 # **the reward at least 0.9 for 10 consecutive steps**, at which the episode ends (as LIBERO-mini's end on
 # success). For `place_brick` that means the brick held within 5 cm of its target on the pedestal. Beside the
-# success rate the course reports the *episode return*, the sum of the rewards, as dm_control users report one.
+# success rate the course reports the *episode return*, the sum of the rewards.
 # It is not dm_control's 250-step return: a successful episode ends early.
 #
 # Below, one demonstration each of reach and lift (the expert of Step 3, with DART noise `noise=0.1`) and the
@@ -175,9 +174,9 @@ for name, row in check["tasks"].items():
 assert set(check["tasks"]) == set(TASKS) and all(r["episodes"] >= 100 for r in check["tasks"].values())
 
 # %% [markdown]
-# Placing is the hard one. With the hand open, a fingertip landed on the pedestal beside the brick on a quarter
-# of the layouts; so the fingers stay half closed until the grasp, and the hand travels to the brick above the
-# pedestal's height. The policy is trained on the successful demonstrations only.
+# Placing is the hard one: with the hand open, a fingertip landed on the pedestal beside the brick on a quarter
+# of the layouts, and the hand travels to the brick above the pedestal's height. The policy is trained on the
+# successful demonstrations only.
 #
 # ## Step 4 · What the actions look like
 #
@@ -209,8 +208,8 @@ assert actions.shape[1] == 9 and (error <= bound + 1e-6).all()
 #
 # The recipe is `configs/dmc_policy.json`: the LIBERO-mini recipe's model and loss (2D masks, $\lambda = 0.5$,
 # layer-aligned Bridge Attention), with the three cameras, the suite's proprioception and actions, trained for
-# 30,000 steps (LIBERO-mini's policy: 7,500), executing 8 actions per chunk, chosen on validation after training.
-# Its header records both.
+# 30,000 steps (LIBERO-mini's policy: 7,500). It trained executing 2 actions per chunk; validation layouts then
+# chose 8. Training reads only $I$, so the header carries 8, and the setting it trained with.
 
 # %%
 policy, meta = TSMaskPolicy.load(SHIPPED)
@@ -233,11 +232,12 @@ assert policy.cameras == ("front", "left", "wrist") and policy.normalizer.dim ==
 # layouts, 50 per task; its table is read here beside the regression baseline's (`configs/dmc_regression.json`:
 # same data and steps), on the same layouts, paired layout by layout.
 #
-# **What it shows.** Both policies pass the reach and lift targets; neither nears the expert on place.
-# Regression places more, unlike on LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made
-# both policies repeat their last command; the expert's nearer wrist turn (Step 3) doubled regression's lift; the
-# hand camera raised reach from two layouts in three to over 90%; longer training raised TS-Mask's lift from 36%
-# (5,000 steps) to 58% (15,000) and 62% (30,000), and executing 8 actions instead of 2 to 80%.
+# **What it shows.** Both policies pass the course's targets on reach (90%) and lift (70%), as point estimates
+# (TS-Mask: one training seed); neither nears the expert on place (target 70%). Regression places more, unlike on
+# LIBERO-mini. What mattered (RESULTS.md): joint velocities in `proprio` made both policies repeat their last
+# command; the hand camera raised reach from two layouts in three to over 90%; longer training raised TS-Mask's
+# lift from 36% (5,000 steps) to 58% (15,000) and 62% (30,000); at 30,000, executing 8 actions instead of 2 took
+# it to 80% (at 15,000 it stayed at 58%).
 
 # %%
 tables = {"TS-Mask": json.loads((RESULTS / "dmc_table.json").read_text()),
@@ -278,8 +278,7 @@ assert all(0 < r["steps"] <= 250 for r in here)
 # %% [markdown]
 # ## Step 7 · A rollout, as a video and in 3D
 #
-# The three recorded cameras side by side, then the same episode replayed in 3D from its stored physics states (nothing is
-# re-simulated), with the first chunk's predicted path of the
+# The three recorded cameras side by side, then the same episode replayed in 3D from its stored physics states, with the first chunk's predicted path of the
 # pinch site: the joint velocities integrated for $T$ steps, then forward kinematics. The live viewer draws
 # such a path at every step, as in notebook 07:
 #
@@ -332,7 +331,7 @@ assert result.status in ("correct", "not attempted yet"), result.message
 # - Success is defined from dm_control's unchanged reward: at least 0.9 for 10 consecutive steps; the episode
 #   return is reported beside it.
 # - A privileged expert turns a pinch-site goal into joint velocities with inverse kinematics; both policies
-#   trained on its demonstrations pass the reach and lift targets, far below it on place (Step 6).
+#   trained on its demonstrations pass 90% on reach and 70% on lift, far below it on place (Step 6).
 #
 # **Next:** RESULTS.md holds every number of this notebook with its command; `docs/design.md` (section 5.1) the
 # decisions.

@@ -25,7 +25,7 @@
 # **You will learn**
 # 1. what one pass costs: arithmetic, weight reads, and the overhead of every operation and module call;
 # 2. how to measure the cost model's constants with micro-benchmarks;
-# 3. why the course's passes are all overhead, counting their operations;
+# 3. why the course's passes are mostly overhead, counting their operations;
 # 4. how ReMask and autoregressive decoding compare from the course's size to the paper's Qwen2.5-0.5B shape,
 #    measured and predicted;
 # 5. what the model predicts for a GPU, where the paper's argument is made.
@@ -101,7 +101,7 @@ plt.show()
 assert rates[-1] > rates[0] and host.bandwidth > 1e9 and host.op_overhead_s > 0
 
 # %% [markdown]
-# ## Step 2 · The course's passes are all overhead
+# ## Step 2 · The course's passes are mostly overhead
 #
 # `profile` runs a callable once under a `TorchDispatchMode` (a hook that sees every aten operation) and counts
 # the operations, their FLOPs, the weight bytes they read and the module calls. Here: one chunk decoded three
@@ -130,8 +130,9 @@ assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token
 # %% [markdown]
 # At width 64 a pass's arithmetic takes microseconds; its hundreds of operations take milliseconds. So ReMask's
 # passes over 32 tokens cost about as much as one-token passes. The autoregressive head runs about 3 times as
-# many operations as ReMask, and takes 1.4-2 times as long on the reference machine, not 3. The gap between 3 and 2: ReMask's operations
-# work on 32-token tensors (a softmax and arg-max over 256 bins for each), so each costs more than a one-token one.
+# many operations as ReMask, and takes about 1.5 times as long on the reference machine, not 3. The gap: ReMask's
+# operations work on 32-token tensors (a softmax and arg-max over 256 bins for each), so each costs more than a
+# one-token one.
 #
 # ## Step 3 · From the course's size to the paper's
 #
@@ -186,13 +187,13 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 # cheaper ones than the average (RESULTS.md, "Decoding at scale", compares three runs).
 #
 # On one thread ReMask's advantage is small at every size: 1.2-1.4x on the reference machine, 1.3x at the paper's
-# shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: about 4 FLOPs per
+# shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: 4-5 FLOPs per
 # byte on one thread (3 at 32 rows; the JSON's `hosts`, yours printed in Step 1). A 32-token pass does 16, so
 # there it is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it
 # saves little. At batch 10 it is worse. Ten one-token passes side by side do 5 FLOPs per byte, so the
 # autoregressive head becomes compute-bound too; then the arithmetic decides, and ReMask's expert does 7 times as
 # much of it (7 passes over 32 tokens against 32 over one; the VLM pass, the same for both, narrows the total).
-# The autoregressive head is faster there at every Qwen size on one thread.
+# The autoregressive head is faster there at every size on one thread.
 
 # %% [markdown]
 # ## Step 4 · What the GPU regime looks like

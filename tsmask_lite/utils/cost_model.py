@@ -23,8 +23,8 @@ $c_\text{elem}$ (these two repeated on inputs in cache, as a pass's activations 
 linear, layer norm, GELU and add calls on tiny tensors, the kinds a layer is made of, for
 $c_\text{op}$, and a loop of views for $c_\text{view}$; and a stack of tiny layers for
 $c_\text{module}$ (its time less its operations'). The
-constants drift by up to 2x within minutes on a shared machine, so the scale bench measures them in
-the same interleaved rounds as the passes they price. ``profile`` counts all of it for any callable
+constants drift while a bench runs, so the scale bench measures them in the same interleaved rounds
+as the passes they price. ``profile`` counts all of it for any callable
 by running it once under a ``TorchDispatchMode``.
 
 At the course's size a pass is almost all overhead, so a pass over 32 tokens costs about twice a
