@@ -12,6 +12,8 @@ from tsmask_lite.experiments.bench import SHIPPED, main
 from tsmask_lite.experiments.scales import QWEN_SHAPES, SCALE_NAMES, crossover, random_observation, scale_model
 from tsmask_lite.pipeline.policy import TSMaskPolicy
 from tsmask_lite.utils.cost_model import (
+    CONV_BATCH,
+    CONV_ROWS,
     GPU_SPECS,
     ROWS_MEASURED,
     TINY_STEPS,
@@ -19,6 +21,7 @@ from tsmask_lite.utils.cost_model import (
     gpu_constants,
     host_benchmarks,
     host_from_medians,
+    last_level_cache_bytes,
     measure_host,
     profile,
 )
@@ -66,16 +69,21 @@ def test_a_view_takes_the_view_price():
 
 def test_the_constants_come_from_the_benchmarks_times():
     benchmarks = host_benchmarks(rows_measured=(1, 32), pool_bytes=8 << 20, bandwidth_shape=(64, 32))
-    assert set(benchmarks) == {"rows:1", "rows:32", "conv", "bandwidth", "element_wise", "ops", "views", "module"}
+    assert set(benchmarks) == {"rows:1", "rows:32", "cached:1", "cached:32", "conv", "conv_batched", "bandwidth",
+                               "element_wise", "ops", "views", "module"}
     ops, views = (profile(benchmarks[n], []) for n in ("ops", "views"))
     assert all(op.kind != "view" for op in ops.per_op) and [op.kind for op in views.per_op] == ["view"] * 2 * TINY_STEPS
-    medians = {"rows:1": 1.0, "rows:32": 4.0, "conv": 1.0, "bandwidth": 10.0, "element_wise": 8.0,
-               "ops": ops.ops * 1e-3, "views": 2 * TINY_STEPS * 0.5e-3, "module": 1.0}
-    host = host_from_medians(medians, threads=1)
+    medians = {"rows:1": 1.0, "rows:32": 4.0, "cached:1": 2.0, "cached:32": 4.0, "conv": 1.0, "conv_batched": 4.0,
+               "bandwidth": 10.0, "element_wise": 8.0, "ops": ops.ops * 1e-3, "views": 2 * TINY_STEPS * 0.5e-3,
+               "module": 1.0}
+    host = host_from_medians(medians, threads=1, cache_bytes=32 << 20)
     assert host.flop_rate == ((1, 2 * 1024 * 1024 / 1e-3), (32, 2 * 32 * 1024 * 1024 / 4e-3))
+    assert host.cached_flop_rate == ((1, 8 * 2 * 1024 * 1024 / 2e-3), (32, 8 * 2 * 32 * 1024 * 1024 / 4e-3))
+    assert host.cache_bytes == 32 << 20 and host_from_medians(medians, threads=1).cache_bytes is None
     assert math.isclose(host.bandwidth, 4 * 8192 * 4096 / 10e-3)
     assert math.isclose(host.op_overhead_s, 1e-6) and math.isclose(host.view_overhead_s, 0.5e-6)
     assert math.isclose(host.conv_rate, 8 * 2 * 16 ** 4 * 9 / 1e-3)                  # 8 convolutions per run
+    assert math.isclose(host.conv_batched_rate, 16 * 8 * 2 * 16 ** 4 * 9 / 4e-3)     # of 16 maps each
     assert math.isclose(host.element_s, (8e-3 - 24e-6) / (24 * 65536), rel_tol=1e-3)  # less 24 operations' price
     assert 0 < host.module_overhead_s < 1e-3 / 129                                    # 1 + 32 + 96 module calls
     assert measure_host(1, repeats=1).flop_rate[-1][0] == ROWS_MEASURED[-1]
@@ -99,6 +107,38 @@ def test_prediction_is_the_slower_of_arithmetic_and_weight_reads_plus_overheads(
     assert gelu.flops == 0 and math.isclose(gelu.predict_s(host), 1000 * 1e-9 + 1e-6)     # element-wise work
     view = profile(lambda: x.view(10, 100), [])
     assert math.isclose(view.predict_s(host), 1e-6)                                     # a view writes nothing
+
+
+def test_a_weight_read_again_within_the_cache_takes_the_cached_rate():
+    first, second = nn.Linear(256, 256, bias=False), nn.Linear(512, 512, bias=False)
+    x, y = torch.randn(1, 256), torch.randn(1, 512)
+    counted = profile(lambda: (first(x), second(y), first(x), first(x)), [first, second])
+    reuse = [op.reuse_bytes for op in counted.per_op if op.kind == "product"]
+    # first read, first read, then the other layer's bytes and its own since, then only its own
+    assert reuse == [math.inf, math.inf, (512 * 512 + 256 * 256) * 4, 256 * 256 * 4]
+    attention = profile(lambda: nn.functional.scaled_dot_product_attention(*torch.randn(3, 1, 2, 4, 8)), [])
+    assert attention.per_op[0].reuse_bytes == 0                     # no weights: its operands are in cache
+    host = HostConstants(flop_rate=((1, 1e9),), conv_rate=1e9, bandwidth=1e9, element_s=0.0, op_overhead_s=0.0,
+                         module_overhead_s=0.0, threads=1, cached_flop_rate=((1, 4e9),), cache_bytes=300_000)
+    flops = 2 * 256 * 256
+    # from memory: the weight read (262,144 bytes at 1e9/s) outlasts the arithmetic; again within the
+    # cache's 300,000 bytes: the arithmetic at the cached rate; after the 1 MiB layer: from memory again
+    expected = [256 * 256 * 4 / 1e9, 512 * 512 * 4 / 1e9, 256 * 256 * 4 / 1e9, flops / 4e9]
+    assert math.isclose(counted.predict_s(host), sum(expected))
+    assert math.isclose(counted.predict_s(replace(host, cache_bytes=None)), sum(expected[:3]) + 256 * 256 * 4 / 1e9)
+
+
+def test_a_convolutions_rate_follows_its_output_positions():
+    host = HostConstants(flop_rate=((1, 1e9),), conv_rate=1e9, bandwidth=1e9, element_s=0.0, op_overhead_s=0.0,
+                         module_overhead_s=0.0, threads=1, conv_batched_rate=3e9)
+    assert host.conv(CONV_ROWS) == 1e9 and host.conv(CONV_BATCH * CONV_ROWS) == 3e9 and host.conv(10 ** 9) == 3e9
+    assert math.isclose(host.conv(CONV_ROWS * math.sqrt(CONV_BATCH)), 2e9)          # linear in log(rows)
+    assert replace(host, conv_batched_rate=None).conv(10 ** 9) == 1e9
+
+
+def test_the_last_level_cache_size_is_read_or_none():
+    size = last_level_cache_bytes()
+    assert size is None or (isinstance(size, int) and size >= 1 << 16)
 
 
 def test_an_eager_gpu_pays_the_hosts_python_overhead_and_a_graph_does_not():

@@ -67,13 +67,14 @@ print(f"fast mode: {FAST}, torch threads: {torch.get_num_threads()}")
 # An *operation* here is one call into aten, torch's kernel library. Every operation of a pass does some work and
 # pays a fixed price for being an operation at all (dispatch, allocation); every `nn.Module` call adds Python of
 # its own. A matrix product's work is the slower of its arithmetic, $F$ FLOPs at rate $P$, and reading its $W$
-# bytes of weights at bandwidth $B$; a convolution's likewise, at its own rate $P_\text{conv}$; element-wise work
+# bytes of weights at bandwidth $B$, unless its weights are still in the cache (below); a convolution's likewise,
+# at its own rate $P_\text{conv}$ (faster per map on a batch of maps); element-wise work
 # costs per element written, $E\,c_\text{elem}$. Each operation's fixed price $c_\text{op}(o)$ is $c_\text{view}$
 # for a view (it writes nothing) and $c_\text{op}$ for any other. Summed over the operations $o$ of the pass, with
 # $N_\text{modules}$ module calls:
 #
 # $$ t_\text{pass} = \sum_{o\,\in\,\text{products}} \max\!\Big(\frac{F_o}{P(m_o)}, \frac{W_o}{B}\Big)
-#    + \sum_{o\,\in\,\text{convolutions}} \max\!\Big(\frac{F_o}{P_\text{conv}}, \frac{W_o}{B}\Big)
+#    + \sum_{o\,\in\,\text{convolutions}} \max\!\Big(\frac{F_o}{P_\text{conv}(r_o)}, \frac{W_o}{B}\Big)
 #    + \sum_{o\,\in\,\text{others}} E_o\,c_\text{elem} + \sum_o c_\text{op}(o) + N_\text{modules}\,c_\text{module} $$
 #
 # A product with few rows $m$ (a pass over 32 tokens has 32) runs below the peak rate, so $P$ depends on $m$.
@@ -82,7 +83,10 @@ print(f"fast mode: {FAST}, torch threads: {torch.get_num_threads()}")
 # float32 weight is 4 bytes and each token does 2 FLOPs with it, so a one-token pass does 0.5 FLOPs per byte and a
 # 32-token pass 16. A machine whose balance $P / B$ is $k$ FLOPs per byte is bandwidth-bound at intensities below
 # $k$ and compute-bound above it. `measure_host` measures the constants on your machine (its products read their
-# weights from a pool larger than the caches, as a model's come from memory).
+# weights from a pool larger than the caches, as a model's come from memory). One exception: weights read again
+# before the pass has read more than the last-level cache holds are still there, so that product takes $F/P_c(m)$,
+# its rate on a cache-resident matrix. The autoregressive head's 32 one-token passes reread the same weights; at
+# the course's size they fit.
 
 # %%
 host = measure_host(threads=1, repeats=20)         # about 3 s; the same in fast mode (fewer repeats are too noisy)
@@ -93,6 +97,9 @@ print(f"bandwidth {host.bandwidth / 1e9:.1f} GB/s, conv {host.conv_rate / 1e9:.1
       f"{host.view_overhead_s * 1e6:.2f} us per view, {host.module_overhead_s * 1e6:.1f} us per module call")
 print(f"balance: {host.rate(1024) / host.bandwidth:.1f} FLOPs per byte at the peak rate, "
       f"{host.rate(32) / host.bandwidth:.1f} at 32 rows")
+if host.cache_bytes:
+    print(f"last-level cache {host.cache_bytes / 2 ** 20:.0f} MiB: a one-row product runs at "
+          f"{host.rate(1, cached=True) / 1e9:.1f} GFLOP/s from it, {host.rate(1) / 1e9:.1f} from memory")
 fig, ax = plt.subplots(figsize=(5, 3))
 ax.semilogx(rows, rates, "o-", color=CYCLE[0])
 ax.set(xlabel="rows m of an m x 1024 by 1024 x 1024 product", ylabel="GFLOP/s, one thread",
@@ -138,9 +145,9 @@ assert counts["ar_ms"].ops > 2 * counts["remask_ms"].ops          # 32 one-token
 #
 # `python -m tsmask_lite.bench --scales course qwen-6x256 qwen-12x512 qwen2.5-0.5b` times the three decoders at four
 # sizes: the course model, two Qwen2-shaped backbones and the paper's Qwen2.5-0.5B shape (24 layers, width 896),
-# each with a layer-aligned expert of half the backbone's width (random weights: latency does not depend on them),
-# at batch 1 and 10, on one thread and on all. Each point sits beside the cost model's prediction. The JSON was
-# written on the course's 2-core reference machine; your machine's constants (Step 1) will differ.
+# each with a layer-aligned expert of half the backbone's width (random weights), at batch 1 and 10, on one thread
+# and on all. Each point sits beside the cost model's prediction. The JSON comes from the course's 2-core reference
+# machine; yours (Step 1) will differ.
 
 # %%
 bench = json.loads(SCALES.read_text())
@@ -182,9 +189,9 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 
 # %% [markdown]
 # The constants behind each point were measured in the same rounds as its passes: on a shared machine they drift
-# within minutes. What the model misses most is the autoregressive head's one-token passes at the two smallest
-# sizes, over-predicted: it prices every operation but a view at one average, and those passes are made of
-# cheaper ones than the average (RESULTS.md, "Decoding at scale", compares three runs).
+# within minutes. What the model misses is the autoregressive head's one-token passes at the course's size,
+# over-predicted: their time is almost all operations, and the model prices every operation but a view at one
+# average (RESULTS.md, "Decoding at scale", compares three runs).
 #
 # On one thread ReMask's advantage is small at every size: 1.2-1.4x on the reference machine, 1.3x at the paper's
 # shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: 4-5 FLOPs per
@@ -192,7 +199,7 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 # there it is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it
 # saves little. At batch 10 it is worse. Ten one-token passes side by side do 5 FLOPs per byte, so the
 # autoregressive head becomes compute-bound too; then the arithmetic decides, and ReMask's expert does 7 times as
-# much of it (7 passes over 32 tokens against 32 over one; the VLM pass, the same for both, narrows the total).
+# much of it (7 passes over 32 tokens against 32 over one).
 # The autoregressive head is faster there at every size on one thread.
 
 # %% [markdown]

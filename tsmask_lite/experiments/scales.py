@@ -36,7 +36,14 @@ from tsmask_lite.action_expert import ActionExpert, ExpertConfig
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.hf_backbone import HFCausalLMBackbone, encoder_options
 from tsmask_lite.model import TSMaskModel
-from tsmask_lite.utils.cost_model import GPU_SPECS, gpu_constants, host_benchmarks, host_from_medians, profile
+from tsmask_lite.utils.cost_model import (
+    GPU_SPECS,
+    gpu_constants,
+    host_benchmarks,
+    host_from_medians,
+    last_level_cache_bytes,
+    profile,
+)
 from tsmask_lite.utils.runtime import layers_op_by_op
 from tsmask_lite.utils.timing import interleaved_median_ms
 from tsmask_lite.vlm import VLMConfig
@@ -151,7 +158,8 @@ def bench_scale(name: str, course: TSMaskModel, num_iters: int, batches: tuple[i
             with torch.inference_mode():
                 timed = interleaved_median_ms({**calls, **{f"host:{k}": fn for k, fn in benchmarks.items()}},
                                               repeats, 1, n)
-            host = host_from_medians({k: timed[f"host:{k}"]["median"] for k in benchmarks}, n)
+            host = host_from_medians({k: timed[f"host:{k}"]["median"] for k in benchmarks}, n,
+                                     cache_bytes=last_level_cache_bytes())
             point = {"batch": batch, "threads": n, **{key: timed[key]["median"] for key in fns},
                      "profile": {key: p.summary() for key, p in profiles.items()}, "host": host.to_dict(),
                      "predicted_ms": {key: 1e3 * p.predict_s(host) for key, p in profiles.items()}}
