@@ -203,6 +203,33 @@ def test_dmc_success_is_ten_consecutive_steps_at_reward_0_9():
     assert not SuccessTracker().update(None)
 
 
+def test_dmc_failures_say_whether_the_brick_was_ever_raised():
+    from tsmask_lite.envs.dmc import DmcExpert, make_dmc
+    from tsmask_lite.pipeline.evaluate import RewardTracker, describe, failure_kind
+
+    env = make_dmc("dmc/lift_brick", seed=0, render=False)
+    env.random_state.seed(0)
+    env.reset()
+    idle = RewardTracker(env)
+    for _ in range(20):
+        env.step(np.zeros(9))
+        idle.update()
+    assert idle.report()["brick_raised_m"] < 0.02 and failure_kind(idle.report()) == "brick never raised"
+    assert describe(idle.report()).endswith("; the brick was never raised")
+    env.random_state.seed(0)
+    env.reset()
+    tracker, expert = RewardTracker(env), DmcExpert(env)
+    while expert.phase != "lift" or expert.steps - expert.since < 40:
+        env.step(expert.act(env.physics))
+        tracker.update()
+    report = tracker.report()
+    assert report["brick_raised_m"] > 0.05 and failure_kind(report) == "brick raised, reward streak not reached"
+    assert f"raised {100 * report['brick_raised_m']:.0f} cm at most" in describe(report)
+    reach = make_dmc("dmc/reach_site", seed=0, render=False)
+    reach.reset()
+    assert "brick_raised_m" not in RewardTracker(reach).report()             # no brick on reach
+
+
 @pytest.mark.parametrize("name, seeds", [("dmc/reach_site", range(4)), ("dmc/lift_brick", range(2))])
 def test_dmc_experts_solve_their_tasks(name, seeds):
     from tsmask_lite.envs.dmc import make_dmc, run_dmc_expert

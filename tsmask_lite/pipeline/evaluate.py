@@ -139,6 +139,9 @@ def save_video(path: str | Path, frames: np.ndarray, fps: float = 20.0) -> Path:
     return path
 
 
+LIFTED_M = 0.02       # a cube or brick this far above its start was picked up
+
+
 class StageTracker:
     """Follows the cubes through an episode for ``diagnose``: where each started and the highest it got."""
 
@@ -158,7 +161,7 @@ class StageTracker:
     def report(self) -> dict:
         """Per stage, from the state now: done, how far its cube is from its goal and (after the first
         stage) from the nearest earlier stage's goal, whether it was ever lifted (2 cm above its
-        start); and which cubes no stage names moved more than 2 cm."""
+        start, ``LIFTED_M``); and which cubes no stage names moved more than 2 cm."""
         task, physics = self.env.task, self.env.physics
         end, stages = self._positions(), []
         goals = [task.place_position(physics, stage.place) for stage in task.spec.stages]
@@ -171,7 +174,7 @@ class StageTracker:
                            "done": bool(task.stage_done(physics, stage)),
                            "distance_to_goal_m": distance(stage.pick, goals[k]),
                            "nearest_earlier_goal_m": min((distance(stage.pick, g) for g in goals[:k]), default=None),
-                           "ever_lifted": bool(self.highest[stage.pick] > self.start[stage.pick][2] + 0.02)})
+                           "ever_lifted": bool(self.highest[stage.pick] > self.start[stage.pick][2] + LIFTED_M)})
         targets = {stage.pick for stage in task.spec.stages} | {stage.place for stage in task.spec.stages}
         moved = [k for k in end if k not in targets and np.linalg.norm(end[k][:2] - self.start[k][:2]) > 0.02]
         return {"stages": stages, "other_cubes_moved": moved}
@@ -179,18 +182,30 @@ class StageTracker:
 
 class RewardTracker:
     """``StageTracker``'s counterpart on the ``dmc`` tasks, whose state is judged by their reward:
-    the episode's best reward and the return so far."""
+    the episode's best reward and the return so far, and on a task with a brick (lift, place) how high
+    it ever got above its start: a failure that never raised it missed the grasp."""
 
     def __init__(self, env) -> None:
         self.env, self.best = env, 0.0
+        self.brick = getattr(env.task, "_prop", None)       # dm_control keeps the prop private
+        self.start_z = self._brick_z() if self.brick is not None else 0.0
+        self.raised = 0.0
+
+    def _brick_z(self) -> float:
+        return float(self.brick.get_pose(self.env.physics)[0][2])
 
     def update(self) -> None:
-        """Fold in the reward of the state now (call after every step)."""
+        """Fold in the reward and the brick's height of the state now (call after every step)."""
         self.best = max(self.best, float(self.env.task.get_reward(self.env.physics)))
+        if self.brick is not None:
+            self.raised = max(self.raised, self._brick_z() - self.start_z)
 
     def report(self) -> dict:
-        """The best reward reached and the return, each rounded."""
-        return {"best_reward": round(self.best, 3), "episode_return": round(float(self.env.episode_return), 2)}
+        """The best reward reached, the return and (with a brick) ``brick_raised_m``, each rounded."""
+        report = {"best_reward": round(self.best, 3), "episode_return": round(float(self.env.episode_return), 2)}
+        if self.brick is not None:
+            report["brick_raised_m"] = round(self.raised, 3)
+        return report
 
 
 def diagnose(task: str, seed: int, qpos: np.ndarray) -> dict:
@@ -216,8 +231,13 @@ def diagnose(task: str, seed: int, qpos: np.ndarray) -> dict:
 def describe(diagnosis: dict) -> str:
     """One line of plain words for a ``diagnose`` result (or a ``RewardTracker`` report)."""
     if "stages" not in diagnosis:
-        return (f"the reward peaked at {diagnosis['best_reward']:.2f} (success needs {SUCCESS_REWARD} for "
+        line = (f"the reward peaked at {diagnosis['best_reward']:.2f} (success needs {SUCCESS_REWARD} for "
                 f"{SUCCESS_STEPS} steps); return {diagnosis['episode_return']:.1f}")
+        raised = diagnosis.get("brick_raised_m")
+        if raised is None:
+            return line
+        return line + ("; the brick was never raised" if raised < LIFTED_M
+                       else f"; the brick was raised {100 * raised:.0f} cm at most")
     parts = []
     for st in diagnosis["stages"]:
         if st["done"]:
@@ -247,9 +267,13 @@ def stage_confusion(diagnosis: dict) -> bool:
 
 def failure_kind(diagnosis: dict) -> str:
     """The class of a failed episode, by its first stage not done at the end: its cube never picked
-    up, or lifted and left off its goal; ``"every stage done"`` when none is left (a timing miss)."""
+    up, or lifted and left off its goal; ``"every stage done"`` when none is left (a timing miss). On a
+    ``dmc`` task: whether its brick was ever raised (none on reach)."""
     if "stages" not in diagnosis:
-        return "reward streak not reached"
+        raised = diagnosis.get("brick_raised_m")
+        if raised is None:
+            return "reward streak not reached"
+        return "brick never raised" if raised < LIFTED_M else "brick raised, reward streak not reached"
     for st in diagnosis["stages"]:
         if not st["done"]:
             what = "never picked up" if not st["ever_lifted"] else "lifted, left off the goal"
