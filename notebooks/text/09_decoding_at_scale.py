@@ -84,8 +84,8 @@ print(f"fast mode: {FAST}, torch threads: {torch.get_num_threads()}")
 # 32-token pass 16. A machine whose balance $P / B$ is $k$ FLOPs per byte is bandwidth-bound at intensities below
 # $k$ and compute-bound above it. `measure_host` measures the constants on your machine (its products read their
 # weights from a pool larger than the caches, as a model's come from memory). One exception: weights read again
-# before the pass has read more than the last-level cache holds are still there, so that product takes $F/P_c(m)$,
-# its rate on a cache-resident matrix. The autoregressive head's 32 one-token passes reread the same weights; at
+# before the decoder has read more than the last-level cache holds are still there, so that product's term is
+# $F/P_c(m)$, its rate on a cache-resident matrix. The autoregressive head's 32 one-token passes reread the same weights; at
 # the course's size they fit.
 
 # %%
@@ -193,8 +193,8 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 # over-predicted: their time is almost all operations, and the model prices every operation but a view at one
 # average (RESULTS.md, "Decoding at scale", compares three runs).
 #
-# On one thread ReMask's advantage is small at every size: 1.2-1.4x on the reference machine, 1.3x at the paper's
-# shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: 4-5 FLOPs per
+# On one thread ReMask's advantage is small at every size: 1.1-1.4x on the reference machine, 1.3x at the paper's
+# shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: about 4 FLOPs per
 # byte on one thread (3 at 32 rows; the JSON's `hosts`, yours printed in Step 1). A 32-token pass does 16, so
 # there it is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it
 # saves little. At batch 10 it is worse. Ten one-token passes side by side do 5 FLOPs per byte, so the

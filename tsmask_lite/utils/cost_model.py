@@ -1,7 +1,8 @@
 r"""A cost model of one forward pass: arithmetic, weight reads, element-wise work and overheads.
 
 Each aten operation of a pass costs the slower of its arithmetic and its weight reads (a product or
-a convolution) or its elements' share (element-wise work and reductions), plus a fixed overhead for
+a convolution; a product whose weights are still in the cache, its arithmetic at the cache-resident
+rate) or its elements' share (element-wise work and reductions), plus a fixed overhead for
 being an operation at all (dispatch, allocation); each ``nn.Module`` call adds a fixed Python overhead:
 
 $$ t_\text{pass} = \sum_{o\,\in\,\text{products}} \begin{cases} F_o / P_c(m_o) & d_o \le C \\
