@@ -189,11 +189,11 @@ assert len(bench["scales"]) >= 4 and bench["scales"][-1]["name"] == "qwen2.5-0.5
 
 # %% [markdown]
 # The constants behind each point were measured in the same rounds as its passes: on a shared machine they drift
-# within minutes. What the model misses is the autoregressive head's one-token passes at the course's size,
-# over-predicted: their time is almost all operations, and the model prices every operation but a view at one
-# average (RESULTS.md, "Decoding at scale", compares three runs).
+# within minutes. Where the model misses, it is at the course's size, whose passes are almost all fixed prices:
+# there it prices every operation but a view at one average (RESULTS.md, "Decoding at scale", compares three
+# runs).
 #
-# On one thread ReMask's advantage is small at every size: 1.1-1.4x on the reference machine, 1.3x at the paper's
+# On one thread ReMask's advantage is small at every size: 1.1-1.4x on the reference machine, 1.2-1.3x at the paper's
 # shape. The reason is the reference machine's balance, its peak FLOP rate over its bandwidth: about 4 FLOPs per
 # byte on one thread (3 at 32 rows; the JSON's `hosts`, yours printed in Step 1). A 32-token pass does 16, so
 # there it is compute-bound: at the paper's shape each of ReMask's 7 passes costs about 3 one-token passes, so it

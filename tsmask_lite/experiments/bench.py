@@ -26,7 +26,9 @@ digest, so a file later replaced at that path is not mistaken for what was timed
 ``--scales course qwen-6x256 qwen-12x512 qwen2.5-0.5b`` adds ``scales``: the same decoders at larger
 model sizes up to the paper's backbone, at each ``--scale-batches`` size on one thread and all threads,
 each point beside the cost model's prediction (``experiments/scales.py``, ``utils/cost_model.py``),
-with ``hosts`` (the model's measured constants), ``gpu_specs`` and ``crossover``.
+with ``hosts`` (the model's measured constants), ``gpu_specs`` and ``crossover``. The scales run
+first: once ONNX Runtime has run in a process, torch's small operations there cost about half as much
+again (the per-operation constant 6.1-6.5 us against 4.2 us on the reference machine).
 """
 
 from __future__ import annotations
@@ -149,11 +151,11 @@ def main(argv: list[str] | None = None) -> None:
     require_writable(parser, [args.json])
     policy, _ = TSMaskPolicy.load(args.checkpoint)
     control_timestep = interface(trained_tasks(args.checkpoint)[0]).control_timestep
+    scales = run_scales(policy.model, args.scales, policy.num_iters, tuple(args.scale_batches),
+                        (1, torch.get_num_threads()), args.scale_repeats) if args.scales else {}
     result = run_bench(policy, args.repeats, control_timestep=control_timestep)
     result["control_timestep_s"] = control_timestep
-    if args.scales:
-        result.update(run_scales(policy.model, args.scales, policy.num_iters, tuple(args.scale_batches),
-                                 (1, torch.get_num_threads()), args.scale_repeats))
+    result.update(scales)
     result["checkpoint"] = os.path.relpath(args.checkpoint)        # no machine-specific prefix in the JSON
     result["checkpoint_sha256"] = hashlib.sha256(args.checkpoint.read_bytes()).hexdigest()
     result["command"] = "python -m tsmask_lite.bench " + " ".join(sys.argv[1:] if argv is None else argv)
