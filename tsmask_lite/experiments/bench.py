@@ -28,7 +28,7 @@ model sizes up to the paper's backbone, at each ``--scale-batches`` size on one 
 each point beside the cost model's prediction (``experiments/scales.py``, ``utils/cost_model.py``),
 with ``hosts`` (the model's measured constants), ``gpu_specs`` and ``crossover``. The scales run
 first: once ONNX Runtime has run in a process, torch's small operations there cost about half as much
-again (the per-operation constant 6.1-6.5 us against 4.2 us on the reference machine).
+again (RESULTS.md, "Decoding at scale").
 """
 
 from __future__ import annotations

@@ -146,6 +146,7 @@ def bench_scale(name: str, course: TSMaskModel, num_iters: int, batches: tuple[i
     thread count's."""
     model = scale_model(name, course)
     fns, modules = decoders(model, num_iters)
+    cache_bytes = last_level_cache_bytes()
     total = _params(model)
     row: dict = {"name": name, "params": total, "params_non_embedding": total - _embedding_params(model),
                  "backbone_params": _params(model.backbone), "expert_params": _params(model.expert),
@@ -158,8 +159,7 @@ def bench_scale(name: str, course: TSMaskModel, num_iters: int, batches: tuple[i
             with torch.inference_mode():
                 timed = interleaved_median_ms({**calls, **{f"host:{k}": fn for k, fn in benchmarks.items()}},
                                               repeats, 1, n)
-            host = host_from_medians({k: timed[f"host:{k}"]["median"] for k in benchmarks}, n,
-                                     cache_bytes=last_level_cache_bytes())
+            host = host_from_medians({k: timed[f"host:{k}"]["median"] for k in benchmarks}, n, cache_bytes=cache_bytes)
             point = {"batch": batch, "threads": n, **{key: timed[key]["median"] for key in fns},
                      "profile": {key: p.summary() for key, p in profiles.items()}, "host": host.to_dict(),
                      "predicted_ms": {key: 1e3 * p.predict_s(host) for key, p in profiles.items()}}

@@ -304,10 +304,9 @@ CONV_BATCH = 16       # maps in the batched convolution benchmark
 
 def last_level_cache_bytes() -> int | None:
     """The size of this CPU's largest cache, from Linux's sysfs (None where it cannot be read)."""
-    sizes = []
+    sizes, units = [], {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
     for path in Path("/sys/devices/system/cpu/cpu0/cache").glob("index*/size"):
         text = path.read_text().strip()
-        units = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
         try:
             sizes.append(int(text[:-1]) * units[text[-1]] if text[-1] in units else int(text))
         except ValueError:
