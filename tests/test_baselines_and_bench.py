@@ -2,8 +2,6 @@
 
 import hashlib
 import json
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -127,21 +125,6 @@ def test_bench_command_writes_the_headline_keys(tmp_path):
     assert result["realtime_factor"] == result["remask_ms"] / 1000 / (result["execute"] * 0.05)
     assert set(result["remask_ms_by_iters"]) == {"1", "2", "4", "8", "16"}
     assert result["checkpoint_sha256"] == hashlib.sha256((out / "policy.safetensors").read_bytes()).hexdigest()
-
-
-def test_bench_times_onnx_runtime_in_a_child_process(tmp_path):
-    """Once ONNX Runtime has run in a process, torch is slower there: the bench's own process never loads it."""
-    pytest.importorskip("onnxruntime")
-    out = tmp_path / "run"
-    train(tiny_config(out, steps=1, checkpoint_every=1), progress=False)
-    path = tmp_path / "bench.json"
-    script = ("import sys; from tsmask_lite.experiments.bench import main; "
-              f"main(['--checkpoint', {str(out / 'policy.safetensors')!r}, '--repeats', '3', '--json', {str(path)!r}]); "
-              "assert 'onnxruntime' not in sys.modules, 'the bench process loaded onnxruntime'")
-    subprocess.run([sys.executable, "-c", script], check=True, capture_output=True)
-    result = json.loads(path.read_text())
-    assert result["remask_onnx_ms"] > 0 and result["all_threads"]["remask_onnx_ms"] > 0
-    assert result["onnx_vs_eager_speedup"] == result["remask_ms"] / result["remask_onnx_ms"]
 
 
 def test_bench_default_checkpoint_is_the_shipped_policy():

@@ -12,9 +12,7 @@ the process's peak memory, and ``realtime_factor``: compute time per second of r
 trained on (``envs.interface``: 20 Hz on LIBERO-mini, 25 Hz on the ``dmc`` tasks; rendering not counted).
 With ``onnxruntime`` installed (the ``onnx`` extra), ``remask_onnx_ms`` times the same ReMask decoding
 through ONNX Runtime in the same rounds (``pipeline/onnx_decoding.py``: the same tokens), with
-``onnx_vs_eager_speedup`` and ``realtime_factor_onnx``. ONNX Runtime runs in a child process, which
-times each decode itself (the pipe's round trip not counted): once it has run in a process, torch's
-small operations there are slower (RESULTS.md, "Speed"), so the eager paths are timed where it never ran.
+``onnx_vs_eager_speedup`` and ``realtime_factor_onnx``.
 ``host_reference_ms`` times a fixed workload that does not depend on this code
 (``timing.host_reference_work``) in the same rounds: machine speed varies, so two runs compare only
 where it is about the same; within one run, compare the ratios.
@@ -28,22 +26,19 @@ digest, so a file later replaced at that path is not mistaken for what was timed
 ``--scales course qwen-6x256 qwen-12x512 qwen2.5-0.5b`` adds ``scales``: the same decoders at larger
 model sizes up to the paper's backbone, at each ``--scale-batches`` size on one thread and all threads,
 each point beside the cost model's prediction (``experiments/scales.py``, ``utils/cost_model.py``),
-with ``hosts`` (the model's measured constants), ``gpu_specs`` and ``crossover``.
+with ``hosts`` (the model's measured constants), ``gpu_specs`` and ``crossover``. The scales run
+first: once ONNX Runtime has run in a process, torch's small operations there cost about half as much
+again (RESULTS.md, "Decoding at scale").
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
-import importlib.util
 import json
-import multiprocessing
 import os
 import resource
-import statistics
 import sys
-import time
-from multiprocessing.connection import Connection
 from pathlib import Path
 
 import torch
@@ -51,7 +46,6 @@ import torch
 from tsmask_lite.baselines import AutoregressiveHead, RegressionHead
 from tsmask_lite.envs import LIBERO_MINI, interface
 from tsmask_lite.experiments.scales import SCALE_NAMES, random_observation, run_scales
-from tsmask_lite.model import TSMaskModel
 from tsmask_lite.pipeline.evaluate import trained_tasks
 from tsmask_lite.pipeline.onnx_decoding import OnnxReMask
 from tsmask_lite.pipeline.policy import TSMaskPolicy
@@ -61,60 +55,13 @@ from tsmask_lite.utils.timing import host_reference_work, interleaved_median_ms,
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "checkpoints" / "policy" / "tsmask_policy.safetensors"
 
 
-def _serve_onnx_decodes(connection: Connection, model: TSMaskModel, settings: dict, threads: tuple[int, ...]) -> None:
-    """The child process of ``OnnxTimer``: one ``OnnxReMask`` per thread count, warmed up; then, per
-    thread count received, one decode timed with ``perf_counter``, its milliseconds sent back. Sends
-    None instead of "ready" where onnxruntime is missing or the model is not the TS-Mask expert on the
-    lite VLM."""
+def _onnx_decoders(model, threads: tuple[int, ...]) -> dict:
+    """ONNX Runtime decoders per thread count, or {} where onnxruntime is not installed or the model is
+    not the TS-Mask expert on the lite VLM."""
     try:
-        decoders = {n: OnnxReMask(model, threads=n) for n in threads}
+        return {n: OnnxReMask(model, threads=n) for n in threads}
     except (ImportError, ValueError):
-        connection.send(None)
-        return
-    obs = random_observation(model.backbone.config)
-    noise = torch.Generator().manual_seed(0)
-    for n in threads:
-        decoders[n].decode(obs, generator=noise, **settings)         # exports the graph
-    connection.send("ready")
-    while (n := connection.recv()) is not None:
-        torch.set_num_threads(n)                 # torch draws the sampling noise, ONNX Runtime the rest
-        start = time.perf_counter()
-        decoders[n].decode(obs, generator=noise, **settings)
-        connection.send((time.perf_counter() - start) * 1e3)
-
-
-class OnnxTimer:
-    """ReMask decoding on ONNX Runtime in a spawned child process, one decode per
-    ``time_one_decode(threads)`` call, timed in the child; ``times[threads]`` holds the milliseconds. ``start`` returns None where
-    ONNX decoding is unavailable."""
-
-    def __init__(self, connection: Connection, process: multiprocessing.process.BaseProcess,
-                 threads: tuple[int, ...]) -> None:
-        self.connection, self.process = connection, process
-        self.times: dict[int, list[float]] = {n: [] for n in threads}
-
-    @classmethod
-    def start(cls, model: TSMaskModel, settings: dict, threads: tuple[int, ...]) -> OnnxTimer | None:
-        """``settings``: ``OnnxReMask.decode``'s num_iters, temperature and greedy."""
-        if importlib.util.find_spec("onnxruntime") is None:
-            return None
-        context = multiprocessing.get_context("spawn")
-        connection, child = context.Pipe()
-        process = context.Process(target=_serve_onnx_decodes, args=(child, model, settings, threads), daemon=True)
-        process.start()
-        child.close()
-        if connection.recv() != "ready":
-            process.join()
-            return None
-        return cls(connection, process, threads)
-
-    def time_one_decode(self, threads: int) -> None:
-        self.connection.send(threads)
-        self.times[threads].append(self.connection.recv())
-
-    def close(self) -> None:
-        self.connection.send(None)
-        self.process.join()
+        return {}
 
 
 def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = (1, 2, 4, 8, 16),
@@ -146,19 +93,15 @@ def run_bench(policy: TSMaskPolicy, repeats: int = 50, iters: tuple[int, ...] = 
     all_threads = torch.get_num_threads()
     result: dict = {"T": cfg.T, "D": cfg.D, "num_iters": I, "execute": policy.execute, "repeats": repeats,
                     "threads_all": all_threads}
-    onnx = OnnxTimer.start(model, {"num_iters": I, "temperature": policy.temperature, "greedy": policy.greedy},
-                           (1, all_threads))
+    onnx = _onnx_decoders(model, (1, all_threads))
     for label, threads in (("1_thread", 1), ("all_threads", all_threads)):
         fns = {"remask_ms": remask, "naive_remask_ms": lambda: remask(cached=False), "ar_ms": autoregressive,
                "regression_ms": regress, "host_reference_ms": host_reference_work}
         if onnx:
-            fns["remask_onnx_ms"] = lambda n=threads: onnx.time_one_decode(n)
+            fns["remask_onnx_ms"] = lambda d=onnx[threads]: d.decode(obs, I, policy.temperature, policy.greedy,
+                                                                       generator=noise)
         timed = interleaved_median_ms(fns, repeats, 5, threads)
         result[label] = {name: stats["median"] for name, stats in timed.items()}
-        if onnx:                                  # the child's own times of the timed rounds, not the warm-up
-            result[label]["remask_onnx_ms"] = statistics.median(onnx.times[threads][-repeats:])
-    if onnx:
-        onnx.close()
     one = result["1_thread"]
     result.update(one)                       # the headline keys: one thread, default I
     result["remask_vs_ar_speedup"] = one["ar_ms"] / one["remask_ms"]
